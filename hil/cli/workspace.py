@@ -1,0 +1,55 @@
+"""`hil workspace`: sample joint space, report reach and plot the reachable tool points."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from hil.cli.common import EXIT_OK, add_json_option, console, fail, round_mm, write_json
+from hil.cli.kinematics_args import add_urdf_option, geometry_from_args
+from hil.kinematics import sample_workspace, workspace_stats
+from hil.units import m_to_mm
+
+
+def register(subparsers) -> None:
+    """Add the `workspace` subcommand."""
+    parser = subparsers.add_parser(
+        "workspace",
+        help="sample joint space and report the reach",
+        description="Sample each revolute joint at N values over its range (N^3 poses), report reach from "
+        "the J1 axis and the X/Y extent, and optionally plot the reachable tool points.",
+    )
+    parser.add_argument("--samples", type=int, default=36, metavar="N", help="values per joint (default 36)")
+    parser.add_argument("--png", type=Path, default=None, metavar="PATH", help="write a plot of the tool points")
+    add_urdf_option(parser)
+    add_json_option(parser)
+    parser.set_defaults(handler=run)
+
+
+def run(args) -> int:
+    """Sample, report, plot."""
+    if not 2 <= args.samples <= 200:
+        fail(f"--samples: {args.samples} is outside 2..200")
+    geometry = geometry_from_args(args)
+    points = sample_workspace(geometry, args.samples)
+    stats = workspace_stats(geometry, points)
+    data = {
+        "samples": stats.samples,
+        "max_reach_mm": round_mm(stats.max_reach_m, 3),
+        "min_reach_mm": round_mm(stats.min_reach_m, 3),
+        "x_range_mm": [round_mm(v, 3) for v in stats.x_range_m],
+        "y_range_mm": [round_mm(v, 3) for v in stats.y_range_m],
+        "analytic_max_reach_mm": round_mm(geometry.max_reach_m, 3),
+    }
+    console.print(f"{stats.samples:,} poses ({args.samples} per revolute joint)")
+    console.print(f"reach from the J1 axis: {data['min_reach_mm']:.1f} .. {data['max_reach_mm']:.1f} mm "
+                  f"(analytic maximum l1 + l2 + l3 = {data['analytic_max_reach_mm']:.1f} mm)")
+    console.print(f"x: {data['x_range_mm'][0]:.1f} .. {data['x_range_mm'][1]:.1f} mm, "
+                  f"y: {data['y_range_mm'][0]:.1f} .. {data['y_range_mm'][1]:.1f} mm")
+    if args.png:
+        from hil.plots import workspace_png
+
+        workspace_png(args.png, m_to_mm(points), base_x_mm=float(m_to_mm(geometry.base_x_m)),
+                      max_reach_mm=float(m_to_mm(geometry.max_reach_m)))
+        console.print(f"plot written to {args.png}")
+    write_json(args.json, data)
+    return EXIT_OK

@@ -1,0 +1,494 @@
+"""Scenario schema and loading: one parser at the boundary, frozen validated types after it.
+
+A scenario is a TOML file in human units (mm, deg, s), with the unit in every key. Loading
+resolves `extends` (a base scenario, deep-merged), validates every key, and returns a frozen
+`Scenario`. Every problem becomes a one-line `ConfigError` naming the file and the dotted key.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from hil.errors import ConfigError
+from hil.paths import bundled_scenario
+
+PositiveFloat = Annotated[float, Field(gt=0)]
+NonNegativeFloat = Annotated[float, Field(ge=0)]
+Vec3 = tuple[float, float, float]
+
+
+class Section(BaseModel):
+    """Base of every scenario section: frozen, no unknown keys, no silent coercion of strings."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+# ---------------------------------------------------------------- robot and motors
+
+
+class RobotConfig(Section):
+    """The arm: its URDF (kinematics and limits are read from it) and where it rests."""
+
+    urdf: Path = Field(description="URDF path, relative to the scenario file")
+    home_z_mm: float = 250.0
+    home_joints_deg: Vec3 = (0.0, 90.0, 0.0)
+    min_margin_deg: NonNegativeFloat = Field(5.0, le=45.0)
+    elbow: Literal["auto", "left", "right"] = "auto"
+
+
+class AxisMotor(Section):
+    """One stepper and its transmission. Revolute axes use `gear_ratio`; Z uses `screw_lead_mm`."""
+
+    max_speed_deg_s: PositiveFloat = Field(360.0, le=20000.0)
+    gear_ratio: PositiveFloat = Field(1.0, le=200.0, description="motor turns per joint turn")
+    screw_lead_mm: PositiveFloat | None = Field(None, le=200.0, description="Z travel per motor turn")
+    rotor_inertia_kg_m2: NonNegativeFloat = 4.8e-5
+
+
+def _default_pullout_curve() -> tuple[tuple[float, float], ...]:
+    # Typical NEMA 23, 2 N·m holding, 24-48 V bipolar chopper drive: ~80 % of holding torque at low
+    # speed, falling roughly as 1/speed past the corner speed (~1 rev/s).
+    return ((0.0, 1.6), (180.0, 1.5), (360.0, 1.3), (720.0, 0.95), (1440.0, 0.55), (2880.0, 0.3))
+
+
+class MotorsConfig(Section):
+    """Stepper drive shared facts and the four axes (z, j1, j2, j3)."""
+
+    steps_per_rev: int = Field(6400, ge=200, le=1_000_000)
+    holding_torque_n_m: PositiveFloat = 2.0
+    pullout_curve: tuple[tuple[NonNegativeFloat, PositiveFloat], ...] = Field(
+        default_factory=_default_pullout_curve,
+        description="[[motor_speed_deg_s, torque_n_m], ...] ascending in speed",
+    )
+    z: AxisMotor = AxisMotor(max_speed_deg_s=1800.0, screw_lead_mm=20.0)
+    j1: AxisMotor = AxisMotor()
+    j2: AxisMotor = AxisMotor()
+    j3: AxisMotor = AxisMotor()
+
+    @field_validator("pullout_curve")
+    @classmethod
+    def _ascending(cls, curve):
+        speeds = [s for s, _ in curve]
+        if len(curve) < 2 or speeds != sorted(speeds) or len(set(speeds)) != len(speeds):
+            raise ValueError("needs at least two [speed_deg_s, torque_n_m] points with strictly ascending speed")
+        return curve
+
+    @model_validator(mode="after")
+    def _z_has_lead(self):
+        if self.z.screw_lead_mm is None:
+            raise ValueError("z.screw_lead_mm is required for the Z axis")
+        return self
+
+    def axes(self) -> tuple[AxisMotor, AxisMotor, AxisMotor, AxisMotor]:
+        """The four axes in joint order (z, j1, j2, j3)."""
+        return (self.z, self.j1, self.j2, self.j3)
+
+
+# ---------------------------------------------------------------- conveyor, boxes, pallet
+
+
+class FeederConfig(Section):
+    """When and how boxes are put on the belt."""
+
+    first_at_s: NonNegativeFloat = 0.0
+    interval_s: PositiveFloat = 2.5
+    spawn_distance_mm: PositiveFloat = Field(400.0, description="upstream of the pick point")
+    lateral_jitter_mm: NonNegativeFloat = Field(3.0, le=50.0)
+    yaw_jitter_deg: NonNegativeFloat = Field(5.0, le=90.0)
+    colours: Literal["cycle", "random"] = "cycle"
+
+
+class ConveyorConfig(Section):
+    """A belt running in -X towards an end stop; the box at the stop is centred on the pick point."""
+
+    speed_mm_s: PositiveFloat = Field(150.0, le=2000.0)
+    length_mm: PositiveFloat = 800.0
+    width_mm: PositiveFloat = 160.0
+    top_z_mm: PositiveFloat = 100.0
+    pick_x_mm: float = 450.0
+    pick_y_mm: float = 200.0
+    friction: PositiveFloat = 0.8
+    feeder: FeederConfig = FeederConfig()
+
+
+class Colour(Section):
+    """A named box colour (rendered RGB, 0-255)."""
+
+    name: str = Field(min_length=1)
+    rgb: tuple[int, int, int]
+
+    @field_validator("rgb")
+    @classmethod
+    def _byte_range(cls, rgb):
+        if any(not 0 <= c <= 255 for c in rgb):
+            raise ValueError("each channel must be within 0..255")
+        return rgb
+
+
+def _default_colours() -> tuple[Colour, ...]:
+    return (
+        Colour(name="red", rgb=(200, 30, 30)),
+        Colour(name="yellow", rgb=(230, 200, 30)),
+        Colour(name="green", rgb=(40, 170, 60)),
+    )
+
+
+class BoxesConfig(Section):
+    """The boxes: size (x along the belt, y across, z up), mass, friction, colours and count."""
+
+    count: int = Field(27, ge=1, le=1000)
+    size_mm: tuple[PositiveFloat, PositiveFloat, PositiveFloat] = (50.0, 60.0, 10.0)
+    mass_kg: PositiveFloat = Field(0.05, le=50.0)
+    friction: PositiveFloat = Field(0.6, le=2.0)
+    size_tolerance_mm: NonNegativeFloat = Field(0.0, le=5.0)
+    colours: tuple[Colour, ...] = Field(default_factory=_default_colours, min_length=1)
+
+
+class PatternConfig(Section):
+    """Pallet cells: `rows` along Y, `cols` along X, `layers` stacked, pitch between cell centres."""
+
+    rows: int = Field(3, ge=1, le=20)
+    cols: int = Field(3, ge=1, le=20)
+    layers: int = Field(3, ge=1, le=20)
+    pitch_x_mm: PositiveFloat = 51.0
+    pitch_y_mm: PositiveFloat = 61.0
+
+
+class PalletConfig(Section):
+    """Pallet pose and pattern. `tool_yaw_deg` fixes the tool yaw at place; omit it to leave it free."""
+
+    centre_x_mm: float = 500.0
+    centre_y_mm: float = -140.0
+    top_z_mm: PositiveFloat = 100.0
+    size_mm: tuple[PositiveFloat, PositiveFloat] = (160.0, 190.0)
+    yaw_deg: float = Field(0.0, ge=-180.0, le=180.0)
+    box_yaw_deg: float = Field(0.0, ge=-180.0, le=180.0)
+    tool_yaw_deg: float | None = Field(None, ge=-180.0, le=180.0)
+    pattern: PatternConfig = PatternConfig()
+
+
+# ---------------------------------------------------------------- camera and vision
+
+
+class DistortionConfig(Section):
+    """Brown-Conrady lens distortion coefficients (OpenCV order k1, k2, p1, p2, k3)."""
+
+    k1: float = Field(-0.02, ge=-1.0, le=1.0)
+    k2: float = Field(0.005, ge=-1.0, le=1.0)
+    p1: float = Field(0.0005, ge=-0.1, le=0.1)
+    p2: float = Field(-0.0005, ge=-0.1, le=0.1)
+    k3: float = Field(0.0, ge=-1.0, le=1.0)
+
+
+class CameraConfig(Section):
+    """Fixed overhead camera looking straight down; image u to the right, v down."""
+
+    position_mm: Vec3 = (450.0, 200.0, 700.0)
+    yaw_deg: float = Field(0.0, ge=-180.0, le=180.0)
+    fov_deg: PositiveFloat = Field(25.0, le=120.0, description="vertical field of view")
+    width_px: int = Field(640, ge=64, le=4096)
+    height_px: int = Field(480, ge=48, le=4096)
+    noise_std: NonNegativeFloat = Field(2.0, le=50.0, description="sensor noise, grey levels (0-255)")
+    exposure_gain: PositiveFloat = Field(1.0, le=10.0)
+    jpeg_quality: int = Field(90, ge=10, le=100)
+    distortion: DistortionConfig = DistortionConfig()
+
+
+class HsvBounds(Section):
+    """Inclusive HSV bounds in OpenCV units: H 0-179, S and V 0-255."""
+
+    low: tuple[int, int, int]
+    high: tuple[int, int, int]
+
+    @model_validator(mode="after")
+    def _ranges(self):
+        for name, bound in (("low", self.low), ("high", self.high)):
+            if not (0 <= bound[0] <= 179 and 0 <= bound[1] <= 255 and 0 <= bound[2] <= 255):
+                raise ValueError(f"{name} must be H 0..179, S 0..255, V 0..255")
+        if any(lo > hi for lo, hi in zip(self.low[1:], self.high[1:])):
+            raise ValueError("low S/V must not exceed high S/V (a low H above high H wraps through red)")
+        return self
+
+
+def _default_hsv() -> dict[str, HsvBounds]:
+    return {
+        "red": HsvBounds(low=(170, 120, 70), high=(8, 255, 255)),
+        "yellow": HsvBounds(low=(20, 120, 70), high=(35, 255, 255)),
+        "green": HsvBounds(low=(45, 100, 50), high=(85, 255, 255)),
+    }
+
+
+class CalibrationConfig(Section):
+    """The circle plate and the pixel-to-world model."""
+
+    model: Literal["quadratic", "homography"] = "quadratic"
+    plate_cols: int = Field(8, ge=2, le=40)
+    plate_rows: int = Field(5, ge=2, le=40)
+    spacing_mm: PositiveFloat = 28.0
+    circle_diameter_mm: PositiveFloat = 12.0
+    plate_height: Literal["box_top", "belt"] = "box_top"
+    test_points: int = Field(120, ge=6, le=100000)
+    file: Path | None = Field(None, description="saved coefficients JSON, relative to the scenario")
+
+
+class VisionConfig(Section):
+    """Detection method and its parameters."""
+
+    method: Literal["hsv", "otsu"] = "hsv"
+    colours: dict[str, HsvBounds] = Field(default_factory=_default_hsv)
+    open_kernel_px: int = Field(3, ge=1, le=51)
+    close_kernel_px: int = Field(5, ge=1, le=51)
+    min_area_px: PositiveFloat = 400.0
+    calibration: CalibrationConfig = CalibrationConfig()
+
+
+# ---------------------------------------------------------------- motion, suction, physics
+
+
+class MotionConfig(Section):
+    """Joint-space limits beyond the motors' speed, heights, dwells and blending."""
+
+    z_max_accel_mm_s2: PositiveFloat = 2000.0
+    z_max_jerk_mm_s3: PositiveFloat = 40000.0
+    joint_max_accel_deg_s2: Vec3 = (1500.0, 1500.0, 3000.0)
+    joint_max_jerk_deg_s3: Vec3 = (20000.0, 20000.0, 40000.0)
+    approach_height_mm: PositiveFloat = Field(25.0, description="above the grasp/place height")
+    clearance_margin_mm: NonNegativeFloat = Field(10.0, description="above the stack top or the belt boxes")
+    blend: bool = True
+    grasp_dwell_s: NonNegativeFloat = 0.10
+    release_dwell_s: NonNegativeFloat = 0.10
+    control_dt_s: PositiveFloat = Field(1.0 / 240.0, le=0.1)
+
+    @field_validator("joint_max_accel_deg_s2", "joint_max_jerk_deg_s3")
+    @classmethod
+    def _positive(cls, values):
+        if any(v <= 0 for v in values):
+            raise ValueError("every value must be greater than 0")
+        return values
+
+
+class SuctionConfig(Section):
+    """Cup geometry, vacuum level and the grip-break logic."""
+
+    cup_diameter_mm: PositiveFloat = Field(20.0, le=200.0)
+    vacuum_kpa: PositiveFloat = Field(60.0, le=101.0, description="below ambient")
+    friction: PositiveFloat = Field(0.5, le=2.0, description="cup rubber on box")
+    safety_factor: PositiveFloat = Field(1.0, le=10.0)
+    break_steps: int = Field(3, ge=1, le=1000)
+    seal_distance_mm: PositiveFloat = 2.0
+    seal_tilt_deg: PositiveFloat = 5.0
+    release_time_s: NonNegativeFloat = 0.05
+
+
+class PhysicsConfig(Section):
+    """Physics engine settings."""
+
+    dt_s: PositiveFloat = Field(1.0 / 240.0, le=0.05)
+    solver_iterations: int = Field(50, ge=1, le=1000)
+    gravity_m_s2: float = Field(-9.81, ge=-100.0, le=0.0)
+
+
+class StackConfig(Section):
+    """Stack verdict tolerances and the placement jitter used by `hil stack`."""
+
+    position_tol_mm: PositiveFloat = 2.0
+    yaw_tol_deg: PositiveFloat = 2.0
+    tilt_tol_deg: PositiveFloat = 1.0
+    drift_tol_mm: PositiveFloat = 0.1
+    settle_s: PositiveFloat = 5.0
+    drop_height_mm: NonNegativeFloat = Field(3.0, le=50.0)
+    placement_jitter_mm: NonNegativeFloat = Field(0.3, le=20.0)
+    placement_yaw_jitter_deg: NonNegativeFloat = Field(0.3, le=20.0)
+
+
+FaultKind = Literal[
+    "suction_leak",
+    "missing_box",
+    "box_rotated",
+    "box_offset",
+    "conveyor_jam",
+    "camera_blackout",
+    "camera_overexposure",
+    "calibration_drift",
+    "plc_comm_loss",
+    "plc_following_error",
+]
+
+
+class FaultConfig(Section):
+    """One injected fault, triggered at a box index (1-based) or a simulated time."""
+
+    kind: FaultKind
+    box: int | None = Field(None, ge=1)
+    at_s: NonNegativeFloat | None = None
+    duration_s: PositiveFloat | None = None
+    magnitude: float | None = Field(None, description="fault-specific size (mm, deg, px, pulses)")
+
+    @model_validator(mode="after")
+    def _one_trigger(self):
+        if (self.box is None) == (self.at_s is None):
+            raise ValueError("give exactly one trigger: box or at_s")
+        return self
+
+
+class BackendConfig(Section):
+    """Which backend executes the plan, and the PLC link settings."""
+
+    kind: Literal["sim", "plc"] = "sim"
+    plc_url: str | None = None
+    segment_ms: PositiveFloat = Field(10.0, ge=1.0, le=1000.0)
+    heartbeat_timeout_ms: PositiveFloat = Field(500.0, le=60000.0)
+    allow_hardware: bool = False
+
+
+class Scenario(Section):
+    """A whole validated scenario. `source` is the file it was read from."""
+
+    name: str = Field(min_length=1)
+    description: str = ""
+    seed: int = Field(0, ge=0)
+    robot: RobotConfig
+    motors: MotorsConfig = MotorsConfig()
+    conveyor: ConveyorConfig = ConveyorConfig()
+    boxes: BoxesConfig = BoxesConfig()
+    pallet: PalletConfig = PalletConfig()
+    camera: CameraConfig = CameraConfig()
+    vision: VisionConfig = VisionConfig()
+    motion: MotionConfig = MotionConfig()
+    suction: SuctionConfig = SuctionConfig()
+    physics: PhysicsConfig = PhysicsConfig()
+    stack: StackConfig = StackConfig()
+    faults: tuple[FaultConfig, ...] = ()
+    backend: BackendConfig = BackendConfig()
+    source: Path | None = Field(None, exclude=True)
+
+    @model_validator(mode="after")
+    def _boxes_fit_pallet(self):
+        cells = self.pallet.pattern.rows * self.pallet.pattern.cols * self.pallet.pattern.layers
+        if self.boxes.count > cells:
+            raise ValueError(f"boxes.count = {self.boxes.count} exceeds the {cells} pallet cells")
+        return self
+
+    def with_updates(self, updates: dict[str, Any]) -> "Scenario":
+        """A copy with dotted-path overrides (`{"boxes.count": 3}`), validated like a file."""
+        data = self.model_dump(mode="python", exclude={"source"})
+        for dotted, value in updates.items():
+            _set_dotted(data, dotted, value)
+        return _validate(data, self.source or Path("<overrides>"))
+
+
+# ---------------------------------------------------------------- loading
+
+
+def resolve_scenario_path(name_or_path: str | Path) -> Path:
+    """A scenario file path, or the name of a bundled one (`default`, `smoke`, `paper`)."""
+    path = Path(name_or_path)
+    if path.suffix != ".toml" and not path.exists():
+        bundled = bundled_scenario(str(name_or_path))
+        if bundled.exists():
+            return bundled
+    return path
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Read, merge (`extends`), validate and freeze a scenario file."""
+    path = resolve_scenario_path(name_or_path)
+    data = _read_with_extends(path, seen=())
+    return _validate(data, path)
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read ({exc})") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: TOML syntax error: {exc}") from None
+
+
+def _read_with_extends(path: Path, seen: tuple[Path, ...]) -> dict[str, Any]:
+    data = _read_toml(path)
+    base_name = data.pop("extends", None)
+    if base_name is None:
+        return _absolutize_paths(data, path.parent)
+    if not isinstance(base_name, str):
+        raise ConfigError(f"{path}: extends: must be a path string")
+    base_path = (path.parent / base_name).resolve()
+    if base_path in seen:
+        raise ConfigError(f"{path}: extends: cycle through {base_path}")
+    base = _read_with_extends(base_path, seen + (base_path,))
+    return _deep_merge(base, _absolutize_paths(data, path.parent))
+
+
+_PATH_KEYS = (("robot", "urdf"), ("vision", "calibration", "file"))
+
+
+def _absolutize_paths(data: dict[str, Any], base_dir: Path) -> dict[str, Any]:
+    # Paths are relative to the file that names them, so an `extends` chain keeps them right.
+    for keys in _PATH_KEYS:
+        node = data
+        for key in keys[:-1]:
+            node = node.get(key) if isinstance(node, dict) else None
+        if isinstance(node, dict) and isinstance(node.get(keys[-1]), str):
+            node[keys[-1]] = str((base_dir / node[keys[-1]]).resolve())
+    return data
+
+
+def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    merged = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = _deep_merge(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def _set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:
+    keys = dotted.split(".")
+    node = data
+    for key in keys[:-1]:
+        if not isinstance(node, dict) or key not in node:
+            raise ConfigError(f"{dotted}: no such scenario key")
+        node = node[key]
+    if not isinstance(node, dict) or keys[-1] not in node:
+        raise ConfigError(f"{dotted}: no such scenario key")
+    node[keys[-1]] = value
+
+
+def _validate(data: dict[str, Any], path: Path) -> Scenario:
+    try:
+        scenario = Scenario.model_validate({**data, "source": path})
+    except ValidationError as exc:
+        raise ConfigError(f"{path}: {_describe(exc)}") from None
+    if not scenario.robot.urdf.is_file():
+        raise ConfigError(f"{path}: robot.urdf: file not found: {scenario.robot.urdf}")
+    calibration_file = scenario.vision.calibration.file
+    if calibration_file is not None and not calibration_file.is_file():
+        raise ConfigError(f"{path}: vision.calibration.file: file not found: {calibration_file}")
+    return scenario
+
+
+def _describe(exc: ValidationError) -> str:
+    """The first validation problem as `dotted.key: message (got value)`."""
+    error = exc.errors()[0]
+    loc = ".".join(str(part) for part in error["loc"])
+    message = error["msg"]
+    if error["type"] == "extra_forbidden":
+        message = "unknown key"
+    elif error["type"] == "missing":
+        message = "missing required key"
+    got = error.get("input")
+    shown = "" if error["type"] in ("missing", "extra_forbidden") or isinstance(got, dict) else f" (got {got!r})"
+    more = len(exc.errors()) - 1
+    tail = f"; and {more} more problem{'s' if more > 1 else ''}" if more else ""
+    return f"{loc or '<top>'}: {message}{shown}{tail}"
+

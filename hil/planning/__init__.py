@@ -1,0 +1,1 @@
+"""Pallet pattern, pick/place poses, feasibility and motion planning."""
