@@ -10,7 +10,7 @@ import importlib
 import sys
 
 from hil import __version__
-from hil.cli.common import EXIT_BAD_INPUT, fail
+from hil.cli.common import EXIT_OK, console, fail
 from hil.errors import ConfigError
 
 # Subcommand modules in help order; each defines `register(subparsers)`.
@@ -39,6 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Run the `hil` command; returns the exit code."""
     args = build_parser().parse_args(argv)
+    if str(getattr(args, "json", "")) == "-":
+        console.file = sys.stderr  # keep standard output pure JSON
     try:
         return int(args.handler(args))
     except ConfigError as exc:
@@ -46,3 +48,6 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("hil: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        sys.stderr.close()  # output piped into `head` and friends: not an error
+        return EXIT_OK

@@ -1,0 +1,1 @@
+"""Physics simulation (the only owner of pybullet)."""
