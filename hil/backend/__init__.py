@@ -1,0 +1,1 @@
+"""Execution backends: the Backend protocol, the simulator and the PLC."""

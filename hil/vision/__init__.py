@@ -1,0 +1,1 @@
+"""Image processing: detection, calibration, imaging effects (the only owner of cv2)."""
