@@ -6,7 +6,10 @@ from pathlib import Path
 
 from hil.cli.common import EXIT_OK, add_json_option, console, fail, round_mm, write_json
 from hil.cli.kinematics_args import add_urdf_option, geometry_from_args
+from hil.config import load_scenario
 from hil.kinematics import sample_workspace, workspace_stats
+from hil.plots import workspace_png
+from hil.planning.pallet import pallet_cells
 from hil.units import m_to_mm
 
 
@@ -20,9 +23,19 @@ def register(subparsers) -> None:
     )
     parser.add_argument("--samples", type=int, default=36, metavar="N", help="values per joint (default 36)")
     parser.add_argument("--png", type=Path, default=None, metavar="PATH", help="write a plot of the tool points")
+    parser.add_argument("--scenario", default=None, help="mark this scenario's pick point and pallet cells on the plot")
     add_urdf_option(parser)
     add_json_option(parser)
     parser.set_defaults(handler=run)
+
+
+def _scenario_marks(name: str | None) -> list[tuple[float, float, str]]:
+    if name is None:
+        return []
+    scenario = load_scenario(name)
+    marks = [(scenario.conveyor.pick_x_mm, scenario.conveyor.pick_y_mm, "pick")]
+    layer_one = [c for c in pallet_cells(scenario) if c.layer == 1]
+    return marks + [(float(m_to_mm(c.centre_m[0])), float(m_to_mm(c.centre_m[1])), str(c.index)) for c in layer_one]
 
 
 def run(args) -> int:
@@ -46,10 +59,13 @@ def run(args) -> int:
     console.print(f"x: {data['x_range_mm'][0]:.1f} .. {data['x_range_mm'][1]:.1f} mm, "
                   f"y: {data['y_range_mm'][0]:.1f} .. {data['y_range_mm'][1]:.1f} mm")
     if args.png:
-        from hil.plots import workspace_png
-
-        workspace_png(args.png, m_to_mm(points), base_x_mm=float(m_to_mm(geometry.base_x_m)),
-                      max_reach_mm=float(m_to_mm(geometry.max_reach_m)))
+        workspace_png(
+            args.png,
+            m_to_mm(points),
+            base_x_mm=float(m_to_mm(geometry.base_x_m)),
+            max_reach_mm=float(m_to_mm(geometry.max_reach_m)),
+            marks_mm=_scenario_marks(args.scenario),
+        )
         console.print(f"plot written to {args.png}")
     write_json(args.json, data)
     return EXIT_OK
