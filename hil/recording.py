@@ -1,0 +1,714 @@
+"""The rerun recording of a run (the only owner of rerun).
+
+A `Recorder` streams one `.rrd` file on the simulated-time timeline `sim_time`. High-rate data
+(joint states, boxes, suction, PLC traffic) is buffered and sent as columns every `flush_every_s`
+of simulated time; camera frames and events go out at once. The file sink is attached before the
+first row, and the footer is written on `close()`, which the context manager always runs: an
+exception, Ctrl-C or SIGTERM (turned into `Terminated`) still leaves a complete file.
+
+Entity paths (units and frames in the names; `world` is the robot frame, metres):
+
+    world/scara/**                  robot from the URDF, animated by world/scara/joints/{z,j1,j2,j3}
+    world/boxes                     every box, one batched Boxes3D per logged instant
+    world/pallet, world/conveyor    static geometry (`static_boxes`)
+    world/camera                    world_from_camera; world/camera/image holds the pinhole,
+                                    the JPEG frame, and detections (centroids_px, outlines_px)
+    world/vision/{estimated,true}   box positions from vision and from the physics
+    plots/joint/{axis}/{quantity}   position/velocity/acceleration/jerk; z in mm, j1..j3 in deg
+    plots/suction/{valve,switch}    1 = valve open / vacuum switch made
+    plots/vision/error_{x,y}_mm     estimate minus truth per detected box
+    plots/plc/latency_ms/{kind}     Modbus request latency by request kind
+    plots/plc/pulses/{axis}/{commanded,reported}
+    events                          phases (INFO), faults (WARN), the verdict (last entry)
+    report                          the run report as a Markdown document
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import threading
+import uuid
+import warnings
+from collections.abc import Iterator, Sequence
+from contextlib import ExitStack, contextmanager
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+from rerun.chunk import RrdReader
+
+from hil.config import Scenario
+from hil.errors import ConfigError
+from hil.kinematics import JOINT_NAMES
+from hil.units import m_to_mm, rad_to_deg
+
+TIMELINE = "sim_time"
+APPLICATION_ID = "scara_hil"
+EVENTS = "events"
+REPORT = "report"
+BOXES = "world/boxes"
+CAMERA = "world/camera"
+CAMERA_IMAGE = "world/camera/image"
+ROBOT = "world/scara"
+QUANTITIES = ("position", "velocity", "acceleration", "jerk")
+_LINEAR_UNITS = ("mm", "mm_s", "mm_s2", "mm_s3")
+_ANGULAR_UNITS = ("deg", "deg_s", "deg_s2", "deg_s3")
+_AXIS_COLOURS = {"z": (120, 120, 130), "j1": (31, 119, 180), "j2": (255, 127, 14), "j3": (44, 160, 44)}
+_DETECTION = (255, 0, 255)
+# Frames of the URDF get this prefix so they cannot clash with another model's "base_link".
+_FRAME_PREFIX = "scara/"
+
+
+def joint_series_path(axis: str, quantity: str) -> str:
+    """Entity path of one axis' series, e.g. `plots/joint/j1/position_deg`, `plots/joint/z/jerk_mm_s3`."""
+    units = _LINEAR_UNITS if axis == "z" else _ANGULAR_UNITS
+    return f"plots/joint/{axis}/{quantity}_{units[QUANTITIES.index(quantity)]}"
+
+
+def default_recording_path(scenario_name: str, *, now: datetime | None = None, directory: Path = Path("runs")) -> Path:
+    """A new file under `directory` named by local time and scenario: `runs/20260513-101500_default.rrd`."""
+    stamp = (now or datetime.now()).strftime("%Y%m%d-%H%M%S")
+    path = directory / f"{stamp}_{scenario_name}.rrd"
+    counter = 2
+    while path.exists():
+        path = directory / f"{stamp}_{scenario_name}_{counter}.rrd"
+        counter += 1
+    return path
+
+
+# ---------------------------------------------------------------- signals
+
+
+class Terminated(SystemExit):
+    """SIGTERM as an exception, so `finally` blocks and the recording's footer run (exit code 143)."""
+
+
+@contextmanager
+def sigterm_raises() -> Iterator[None]:
+    """While active, SIGTERM raises `Terminated` instead of killing the process.
+
+    Only in the main thread, and only when nobody else handles SIGTERM already.
+    """
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGTERM) != signal.SIG_DFL:
+        yield
+        return
+
+    def _raise(signum, _frame):
+        raise Terminated(128 + signum)
+
+    signal.signal(signal.SIGTERM, _raise)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+@contextmanager
+def _signals_deferred() -> Iterator[None]:
+    # A second Ctrl-C while the footer is written would tear the file; hold it until the file is
+    # closed, then deliver it.
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    previous = {sig: signal.signal(sig, lambda signum, _frame: caught.append(signum)) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, signal.SIG_DFL if handler is None else handler)
+        if caught:
+            signal.raise_signal(caught[0])
+
+
+# ---------------------------------------------------------------- buffers
+
+
+@dataclass
+class _Series:
+    """Samples of one scalar entity waiting to be sent as columns."""
+
+    times_s: list[float] = field(default_factory=list)
+    values: list[float] = field(default_factory=list)
+
+    def add(self, t_s: float, value: float) -> None:
+        self.times_s.append(t_s)
+        self.values.append(value)
+
+
+@dataclass
+class _Step:
+    """A two-state signal stored only at a change: the old value at the last call, the new one now."""
+
+    series: _Series = field(default_factory=_Series)
+    value: float | None = None
+    last_t_s: float = 0.0
+    stored_t_s: float = -math.inf
+
+    def change(self, t_s: float, value: float) -> None:
+        if self.value is None:
+            self._store(t_s, value)
+        elif value != self.value:
+            self._store(self.last_t_s, self.value)
+            self._store(t_s, value)
+        self.value, self.last_t_s = value, t_s
+
+    def finish(self) -> None:
+        """Extend the line to the last call."""
+        if self.value is not None:
+            self._store(self.last_t_s, self.value)
+
+    def _store(self, t_s: float, value: float) -> None:
+        if t_s > self.stored_t_s:
+            self.series.add(t_s, value)
+            self.stored_t_s = t_s
+
+
+def _bucket(t_s: float, dt_s: float) -> int:
+    # The small bias keeps a sample exactly on a grid line in that grid cell despite float error.
+    return math.floor(t_s / dt_s + 1e-9)
+
+
+def _time_column(times_s) -> rr.TimeColumn:
+    return rr.TimeColumn(TIMELINE, duration=np.asarray(times_s, dtype=np.float64))
+
+
+# ---------------------------------------------------------------- the recorder
+
+
+class Recorder:
+    """Writes a run to an `.rrd` file; use as a context manager so the file is always completed.
+
+    Times are simulated seconds; positions in metres (world = robot frame), angles in radians.
+    The robot and the boxes are drawn at most once per `scene_dt_s`; every joint sample is plotted.
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        scenario: Scenario,
+        *,
+        seed: int,
+        backend: str = "sim",
+        scene_dt_s: float = 1.0 / 30.0,
+        flush_every_s: float = 5.0,
+    ) -> None:
+        self.path = Path(path)
+        self._scene_dt_s = scene_dt_s
+        self._flush_every_s = flush_every_s
+        self._jpeg_quality = scenario.camera.jpeg_quality
+        self._tree = rr.urdf.UrdfTree.from_file_path(
+            scenario.robot.urdf, "world", frame_prefix=_FRAME_PREFIX, static_transform_entity_path=f"{ROBOT}/tf_static"
+        )
+        self._joints = [self._tree.get_joint_by_name(name) for name in JOINT_NAMES]
+        self._stream = self._open_stream(self.path)
+        self._closed = False
+        self._exits = ExitStack()
+        self._last_t_s = 0.0
+        self._flushed_t_s = 0.0
+        self._joint_times_s: list[float] = []
+        self._joint_rows: list[np.ndarray] = []
+        self._robot_bucket: int | None = None
+        self._robot_unsent: tuple[np.ndarray, np.ndarray] | None = None
+        self._box_times_s: list[float] = []
+        self._box_centres: list[np.ndarray] = []
+        self._box_quats: list[np.ndarray] = []
+        self._box_bucket: int | None = None
+        self._box_pending: tuple | None = None
+        self._box_looks: tuple[np.ndarray, np.ndarray, tuple[str, ...]] | None = None
+        self._series: dict[str, _Series] = {}
+        self._steps: dict[str, _Step] = {}
+        self._styled: set[str] = set()
+        self._log_header(scenario, seed=seed, backend=backend)
+        self._valve = self._step("plots/suction/valve", "vacuum valve (1 = open)")
+        self._switch = self._step("plots/suction/switch", "vacuum switch (1 = made)")
+
+    # -- lifetime
+
+    def __enter__(self) -> "Recorder":
+        self._exits.enter_context(sigterm_raises())
+        return self
+
+    def __exit__(self, exc_type, exc, _tb) -> bool:
+        try:
+            if exc_type is not None and not self._closed:
+                self._log_abort(exc_type, exc)
+            self.close()
+        finally:
+            self._exits.close()
+        return False
+
+    def close(self) -> None:
+        """Send everything buffered and write the footer; safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        with _signals_deferred():
+            self._flush(final=True)
+            self._stream.disconnect()
+
+    # -- static content
+
+    def static_boxes(
+        self,
+        name: str,
+        *,
+        centres_m,
+        sizes_m,
+        colours,
+        labels: Sequence[str] | None = None,
+        quaternions_xyzw=None,
+    ) -> None:
+        """Fixed geometry such as the pallet and the conveyor, drawn as boxes at `world/<name>`."""
+        self._stream.log(
+            f"world/{name}",
+            rr.Boxes3D(
+                centers=centres_m,
+                half_sizes=np.asarray(sizes_m, dtype=np.float64) / 2.0,
+                quaternions=quaternions_xyzw,
+                colors=colours,
+                labels=labels,
+                fill_mode="solid",
+            ),
+            static=True,
+        )
+
+    def camera_model(self, world_from_camera, image_from_camera, *, width_px: int, height_px: int) -> None:
+        """Place the camera: its 4x4 pose (optical frame x right, y down, z forward, as OpenCV) and 3x3 K."""
+        pose = np.asarray(world_from_camera, dtype=np.float64)
+        self._stream.log(CAMERA, rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]), static=True)
+        pinhole = rr.Pinhole(
+            image_from_camera=np.asarray(image_from_camera, dtype=np.float64),
+            width=width_px,
+            height=height_px,
+            image_plane_distance=0.15,
+        )
+        self._stream.log(CAMERA_IMAGE, pinhole, static=True)
+
+    # -- high-rate, buffered
+
+    def joint_state(self, t_s: float, position, velocity, acceleration, jerk) -> None:
+        """One sample of the four axes (z, j1, j2, j3): z in m, m/s, ...; revolute joints in rad, rad/s, ..."""
+        self._joint_times_s.append(t_s)
+        self._joint_rows.append(np.array((position, velocity, acceleration, jerk), dtype=np.float64))
+        self._advance(t_s)
+
+    def boxes(self, t_s: float, *, centres_m, quaternions_xyzw, sizes_m, colours, labels: Sequence[str]) -> None:
+        """Every box's pose (N x 3 centres, N x 4 quaternions) with its size, colour (0-255) and label."""
+        bucket = _bucket(t_s, self._scene_dt_s)
+        if bucket == self._box_bucket:
+            # Drawn at most once per scene interval; the latest call is kept for the end of the run.
+            self._box_pending = (t_s, centres_m, quaternions_xyzw, sizes_m, colours, labels)
+        else:
+            self._box_bucket = bucket
+            self._box_pending = None
+            self._add_boxes(t_s, centres_m, quaternions_xyzw, sizes_m, colours, labels)
+        self._advance(t_s)
+
+    def suction(self, t_s: float, *, valve_open: bool, switch_made: bool) -> None:
+        """Vacuum valve output and vacuum switch input; call every step, only changes are stored."""
+        self._valve.change(t_s, float(valve_open))
+        self._switch.change(t_s, float(switch_made))
+        self._advance(t_s)
+
+    def modbus_request(self, t_s: float, kind: str, latency_s: float) -> None:
+        """One Modbus request (e.g. `read_holding_registers`) and its round-trip time."""
+        self._scalar(f"plots/plc/latency_ms/{kind}", f"{kind} (ms)").add(t_s, latency_s * 1000.0)
+        self._advance(t_s)
+
+    def pulses(self, t_s: float, commanded, reported) -> None:
+        """Commanded and PLC-reported pulse counts of the four axes (z, j1, j2, j3)."""
+        for axis, cmd, rep in zip(JOINT_NAMES, commanded, reported, strict=True):
+            self._scalar(f"plots/plc/pulses/{axis}/commanded", f"{axis} commanded (pulses)").add(t_s, float(cmd))
+            self._scalar(f"plots/plc/pulses/{axis}/reported", f"{axis} reported (pulses)").add(t_s, float(rep))
+        self._advance(t_s)
+
+    # -- camera and vision, sent at once
+
+    def camera_frame(
+        self,
+        t_s: float,
+        image,
+        *,
+        centroids_px=(),
+        outlines_px=(),
+        labels: Sequence[str] | None = None,
+    ) -> None:
+        """The frame at a trigger (JPEG bytes, or an RGB/grey uint8 array) with the detections in pixels.
+
+        `centroids_px` is N x 2 (u, v); `outlines_px` N polygons of K x 2 corners (e.g. the rotated
+        rectangle of each blob), drawn closed. Both replace the previous frame's detections.
+        """
+        self._at(t_s)
+        self._stream.log(CAMERA_IMAGE, _encoded(image, self._jpeg_quality))
+        centroids = np.asarray(centroids_px, dtype=np.float64).reshape(-1, 2)
+        self._stream.log(f"{CAMERA_IMAGE}/centroids_px", rr.Points2D(centroids, labels=labels, radii=3.0, colors=_DETECTION))
+        polygons = [np.asarray(outline, dtype=np.float64).reshape(-1, 2) for outline in outlines_px]
+        closed = [np.vstack((corners, corners[:1])) for corners in polygons]
+        self._stream.log(f"{CAMERA_IMAGE}/outlines_px", rr.LineStrips2D(closed, colors=_DETECTION, radii=1.0))
+
+    def vision_estimate(self, t_s: float, estimated_m, true_m, *, labels: Sequence[str] | None = None) -> None:
+        """Box positions from vision and from the physics (N x 3 each, same order); errors are plotted in mm."""
+        estimated = np.asarray(estimated_m, dtype=np.float64).reshape(-1, 3)
+        truth = np.asarray(true_m, dtype=np.float64).reshape(-1, 3)
+        self._at(t_s)
+        self._stream.log("world/vision/estimated", rr.Points3D(estimated, labels=labels, radii=0.002, colors=_DETECTION))
+        self._stream.log("world/vision/true", rr.Points3D(truth, radii=0.002, colors=(0, 200, 255)))
+        error_mm = m_to_mm(estimated - truth)
+        for x_mm, y_mm in error_mm[:, :2]:
+            self._scalar("plots/vision/error_x_mm", "x error (mm)").add(t_s, float(x_mm))
+            self._scalar("plots/vision/error_y_mm", "y error (mm)").add(t_s, float(y_mm))
+
+    # -- events
+
+    def phase(self, t_s: float, name: str, *, box: int | None = None, detail: str = "") -> None:
+        """A motion phase starts (`place box 3: cell 3`); the first word is the phase name."""
+        self._event(t_s, _event_text(name, box, detail), rr.TextLogLevel.INFO)
+
+    def fault(self, t_s: float, kind: str, detail: str = "", *, box: int | None = None) -> None:
+        """A fault, logged as a warning (`fault suction_leak box 4: ...`)."""
+        self._event(t_s, _event_text(f"fault {kind}", box, detail), rr.TextLogLevel.WARN)
+
+    def verdict(self, t_s: float, *, passed: bool, summary: str, report: dict[str, Any] | None = None) -> None:
+        """The run's verdict, the last event (`verdict PASS: ...`), and the report as a document."""
+        if report is not None:
+            self._at(t_s)
+            text = f"# Run report\n\n```json\n{json.dumps(report, indent=2)}\n```\n"
+            self._stream.log(REPORT, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN))
+        level = rr.TextLogLevel.INFO if passed else rr.TextLogLevel.ERROR
+        self._event(t_s, f"verdict {'PASS' if passed else 'FAIL'}: {summary}", level)
+
+    # -- internals
+
+    @staticmethod
+    def _open_stream(path: Path) -> rr.RecordingStream:
+        stream = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
+        # Only simulated time: wall-clock timelines would make two runs of one seed differ.
+        stream.set_log_time_enabled(False)
+        stream.set_log_tick_enabled(False)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            stream.save(path, default_blueprint=_blueprint())
+        except (OSError, RuntimeError) as exc:
+            raise ConfigError(f"{path}: cannot write the recording ({exc})") from None
+        return stream
+
+    def _log_header(self, scenario: Scenario, *, seed: int, backend: str) -> None:
+        self._stream.send_recording_name(f"{scenario.name} seed {seed} ({backend})")
+        self._stream.send_property("run", rr.AnyValues(scenario=scenario.name, seed=seed, backend=backend))
+        self._tree.log_urdf_to_recording(self._stream)
+        # The robot frame is the world frame: hang the URDF root on the `world` entity.
+        root = _FRAME_PREFIX + self._tree.root_link().name
+        self._stream.log(f"{ROBOT}/mount", rr.Transform3D(parent_frame="tf#/world", child_frame=root), static=True)
+        for axis in JOINT_NAMES:
+            for quantity in QUANTITIES:
+                name = f"{axis} {quantity} ({_unit_label(axis, quantity)})"
+                self._style(joint_series_path(axis, quantity), name, _AXIS_COLOURS[axis])
+
+    def _style(self, path: str, name: str, colour=None, *, stepped: bool = False) -> None:
+        self._styled.add(path)
+        mode = rr.components.InterpolationMode.StepAfter if stepped else None
+        self._stream.log(path, rr.SeriesLines(names=name, colors=colour, interpolation_mode=mode), static=True)
+
+    def _scalar(self, path: str, name: str) -> _Series:
+        if path not in self._styled:
+            self._style(path, name)
+        return self._series.setdefault(path, _Series())
+
+    def _step(self, path: str, name: str) -> _Step:
+        if path not in self._styled:
+            self._style(path, name, stepped=True)
+        return self._steps.setdefault(path, _Step())
+
+    def _at(self, t_s: float) -> None:
+        self._last_t_s = max(self._last_t_s, t_s)
+        self._stream.set_time(TIMELINE, duration=t_s)
+
+    def _event(self, t_s: float, text: str, level) -> None:
+        self._at(t_s)
+        self._stream.log(EVENTS, rr.TextLog(text, level=level))
+
+    def _log_abort(self, exc_type, exc) -> None:
+        if issubclass(exc_type, Terminated):
+            text = "run terminated (SIGTERM)"
+        elif issubclass(exc_type, KeyboardInterrupt):
+            text = "run interrupted (Ctrl-C)"
+        else:
+            text = f"run aborted: {exc_type.__name__}: {exc}"
+        self._event(self._last_t_s, text, rr.TextLogLevel.ERROR)
+
+    def _advance(self, t_s: float) -> None:
+        self._last_t_s = max(self._last_t_s, t_s)
+        if t_s - self._flushed_t_s >= self._flush_every_s:
+            self._flush(final=False)
+
+    def _add_boxes(self, t_s, centres_m, quaternions_xyzw, sizes_m, colours, labels) -> None:
+        centres = np.array(centres_m, dtype=np.float64).reshape(-1, 3)
+        quats = np.array(quaternions_xyzw, dtype=np.float64).reshape(-1, 4)
+        looks = (np.array(sizes_m, dtype=np.float64), np.array(colours), tuple(labels))
+        if self._box_looks is not None and _same_looks(looks, self._box_looks):
+            self._box_times_s.append(t_s)
+            self._box_centres.append(centres)
+            self._box_quats.append(quats)
+            return
+        # Sizes, colours and labels are sent only when the set of boxes changes; poses every time.
+        self._box_looks = looks
+        sizes, colours, labels = looks
+        self._at(t_s)
+        self._stream.log(
+            BOXES,
+            rr.Boxes3D(
+                centers=centres, half_sizes=sizes / 2.0, quaternions=quats, colors=colours, labels=labels, fill_mode="solid"
+            ),
+        )
+
+    def _flush(self, *, final: bool) -> None:
+        self._flushed_t_s = self._last_t_s
+        self._flush_joints(final=final)
+        self._flush_boxes(final=final)
+        if final:
+            for step in self._steps.values():
+                step.finish()
+        for path, series in (*self._series.items(), *((p, s.series) for p, s in self._steps.items())):
+            if series.times_s:
+                times_s, values = series.times_s[:], series.values[:]
+                series.times_s.clear()
+                series.values.clear()
+                self._stream.send_columns(path, indexes=[_time_column(times_s)], columns=rr.Scalars.columns(scalars=values))
+
+    def _flush_joints(self, *, final: bool) -> None:
+        if self._joint_times_s:
+            times_s = np.asarray(self._joint_times_s)
+            rows = np.asarray(self._joint_rows)  # samples x quantity x axis
+            self._joint_times_s, self._joint_rows = [], []
+            index = [_time_column(times_s)]
+            for a, axis in enumerate(JOINT_NAMES):
+                to_human = m_to_mm if axis == "z" else rad_to_deg
+                for q, quantity in enumerate(QUANTITIES):
+                    scalars = rr.Scalars.columns(scalars=to_human(rows[:, q, a]))
+                    self._stream.send_columns(joint_series_path(axis, quantity), indexes=index, columns=scalars)
+            keep = self._scene_samples(times_s)
+            if keep.any():
+                self._send_robot(times_s[keep], rows[keep, 0])
+            self._robot_unsent = None if keep[-1] else (times_s[-1:], rows[-1:, 0])
+        if final and self._robot_unsent is not None:
+            self._send_robot(*self._robot_unsent)
+            self._robot_unsent = None
+
+    def _scene_samples(self, times_s: np.ndarray) -> np.ndarray:
+        buckets = np.floor(times_s / self._scene_dt_s + 1e-9).astype(np.int64)
+        previous = np.concatenate(([self._robot_bucket if self._robot_bucket is not None else buckets[0] - 1], buckets[:-1]))
+        keep = buckets != previous
+        self._robot_bucket = int(buckets[-1])
+        return keep
+
+    def _send_robot(self, times_s, positions) -> None:
+        index = [_time_column(times_s)]
+        for a, joint in enumerate(self._joints):
+            columns = joint.compute_transform_columns(positions[:, a].tolist(), clamp=False)
+            self._stream.send_columns(f"{ROBOT}/joints/{joint.name}", indexes=index, columns=columns)
+
+    def _flush_boxes(self, *, final: bool) -> None:
+        if final and self._box_pending is not None:
+            self._add_boxes(*self._box_pending)
+            self._box_pending = None
+        if not self._box_times_s:
+            return
+        lengths = [len(c) for c in self._box_centres]
+        columns = rr.Boxes3D.columns(
+            centers=np.concatenate(self._box_centres), quaternions=np.concatenate(self._box_quats)
+        ).partition(lengths)
+        self._stream.send_columns(BOXES, indexes=[_time_column(self._box_times_s)], columns=columns)
+        self._box_times_s, self._box_centres, self._box_quats = [], [], []
+
+
+class NullRecorder:
+    """The recorder for `--no-record`: the same calls, nothing written."""
+
+    path = None
+
+    def __enter__(self) -> "NullRecorder":
+        return self
+
+    def __exit__(self, exc_type, exc, _tb) -> bool:
+        return False
+
+    def close(self) -> None:
+        """Nothing to close."""
+
+    def static_boxes(self, name: str, *, centres_m, sizes_m, colours, labels=None, quaternions_xyzw=None) -> None:
+        """Ignored."""
+
+    def camera_model(self, world_from_camera, image_from_camera, *, width_px: int, height_px: int) -> None:
+        """Ignored."""
+
+    def joint_state(self, t_s: float, position, velocity, acceleration, jerk) -> None:
+        """Ignored."""
+
+    def boxes(self, t_s: float, *, centres_m, quaternions_xyzw, sizes_m, colours, labels) -> None:
+        """Ignored."""
+
+    def suction(self, t_s: float, *, valve_open: bool, switch_made: bool) -> None:
+        """Ignored."""
+
+    def modbus_request(self, t_s: float, kind: str, latency_s: float) -> None:
+        """Ignored."""
+
+    def pulses(self, t_s: float, commanded, reported) -> None:
+        """Ignored."""
+
+    def camera_frame(self, t_s: float, image, *, centroids_px=(), outlines_px=(), labels=None) -> None:
+        """Ignored."""
+
+    def vision_estimate(self, t_s: float, estimated_m, true_m, *, labels=None) -> None:
+        """Ignored."""
+
+    def phase(self, t_s: float, name: str, *, box: int | None = None, detail: str = "") -> None:
+        """Ignored."""
+
+    def fault(self, t_s: float, kind: str, detail: str = "", *, box: int | None = None) -> None:
+        """Ignored."""
+
+    def verdict(self, t_s: float, *, passed: bool, summary: str, report: dict[str, Any] | None = None) -> None:
+        """Ignored."""
+
+
+def open_recorder(
+    path: Path | None, scenario: Scenario, *, seed: int, backend: str = "sim", **options
+) -> Recorder | NullRecorder:
+    """A `Recorder` writing `path`, or a `NullRecorder` when `path` is None (`--no-record`)."""
+    if path is None:
+        return NullRecorder()
+    return Recorder(path, scenario, seed=seed, backend=backend, **options)
+
+
+# ---------------------------------------------------------------- helpers
+
+
+def _same_looks(a, b) -> bool:
+    return a[2] == b[2] and a[0].shape == b[0].shape and np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+
+
+def _event_text(name: str, box: int | None, detail: str) -> str:
+    text = name if box is None else f"{name} box {box}"
+    return f"{text}: {detail}" if detail else text
+
+
+def _encoded(image, jpeg_quality: int):
+    if isinstance(image, bytes | bytearray | memoryview):
+        return rr.EncodedImage(contents=bytes(image), media_type="image/jpeg")
+    pixels = np.asarray(image, dtype=np.uint8)
+    colour_model = "L" if pixels.ndim == 2 else "RGB"
+    return rr.Image(pixels, color_model=colour_model).compress(jpeg_quality=jpeg_quality)
+
+
+def _blueprint() -> rrb.Blueprint:
+    joint_tabs = []
+    for title, axes in (("j1-j3 (deg)", JOINT_NAMES[1:]), ("z (mm)", JOINT_NAMES[:1])):
+        views = [
+            rrb.TimeSeriesView(
+                name=f"{quantity} ({_unit_label(axes[0], quantity)})",
+                contents=[f"/{joint_series_path(axis, quantity)}" for axis in axes],
+            )
+            for quantity in QUANTITIES
+        ]
+        joint_tabs.append(rrb.Vertical(*views, name=title))
+    io_tab = rrb.Vertical(
+        rrb.TimeSeriesView(name="suction (1 = on)", origin="/plots/suction"),
+        rrb.TimeSeriesView(name="vision error (mm)", origin="/plots/vision"),
+        name="suction & vision",
+    )
+    plc_tab = rrb.Vertical(
+        rrb.TimeSeriesView(name="Modbus latency (ms)", origin="/plots/plc/latency_ms"),
+        rrb.TimeSeriesView(name="pulses: commanded vs reported", origin="/plots/plc/pulses"),
+        name="PLC",
+    )
+    scene = rrb.Spatial3DView(
+        name="cell (world frame, m)", origin="/world", contents=["+ /world/**", f"- /{ROBOT}/collision_geometries/**"]
+    )
+    left = rrb.Vertical(
+        scene,
+        rrb.Horizontal(
+            rrb.Spatial2DView(name="camera (px)", origin=f"/{CAMERA_IMAGE}"), rrb.TextLogView(name="events", origin=f"/{EVENTS}")
+        ),
+        row_shares=[3, 2],
+    )
+    right = rrb.Tabs(*joint_tabs, io_tab, plc_tab, rrb.TextDocumentView(name="report", origin=f"/{REPORT}"))
+    return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[3, 2]), collapse_panels=False)
+
+
+def _unit_label(axis: str, quantity: str) -> str:
+    unit = joint_series_path(axis, quantity).rsplit("/", 1)[1].split("_", 1)[1]
+    return unit.replace("_s3", "/s³").replace("_s2", "/s²").replace("_s", "/s")
+
+
+# ---------------------------------------------------------------- reading a recording back
+
+
+def summarize_recording(path: Path) -> dict[str, Any]:
+    """What a recording holds, for tests and post-mortems.
+
+    `entities`: entity path (as logged, no leading `/`) -> rows on the `sim_time` timeline (one per
+    logged instant or sample); `static`: the same for timeless rows (geometry, styles); `events`:
+    `{"time_s", "level", "text"}` in time order; `properties`: scenario, seed, backend; `complete`:
+    the footer is there (the file was closed, not killed); `blueprint`: a layout is stored.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: recording not found")
+    with warnings.catch_warnings():
+        # A file without footer (process killed) is still readable; the reader warns about it.
+        warnings.simplefilter("ignore")
+        try:
+            reader = RrdReader(path)
+            chunks = list(reader.stream())
+        except (RuntimeError, ValueError) as exc:
+            raise ConfigError(f"{path}: not a readable rerun recording ({exc})") from None
+        try:
+            reader.store()
+            complete = True
+        except (RuntimeError, ValueError):
+            complete = False
+    rows: dict[str, int] = {}
+    static_rows: dict[str, int] = {}
+    events: list[tuple[int, bytes, str, str]] = []
+    properties: dict[str, Any] = {}
+    for chunk in chunks:
+        entity = chunk.entity_path.lstrip("/")
+        counts = static_rows if chunk.is_static else rows
+        counts[entity] = counts.get(entity, 0) + chunk.num_rows
+        if entity == EVENTS:
+            events.extend(_text_rows(chunk.to_record_batch()))
+        elif entity == "__properties/run":
+            batch = chunk.to_record_batch()
+            values = {name: batch.column(name)[0].as_py()[0] for name in batch.schema.names if not name.startswith("rerun.")}
+            properties.update(values)
+    events.sort()
+    return {
+        "entities": dict(sorted(rows.items())),
+        "static": dict(sorted(static_rows.items())),
+        "events": [{"time_s": t_ns / 1e9, "level": level, "text": text} for t_ns, _, level, text in events],
+        "properties": properties,
+        "complete": complete,
+        "blueprint": bool(reader.blueprints()),
+    }
+
+
+def _text_rows(batch) -> Iterator[tuple[int, bytes, str, str]]:
+    times_ns = _times_ns(batch).tolist()
+    row_ids = batch.column("rerun.controls.RowId").to_pylist()
+    levels = batch.column("TextLog:level").to_pylist()
+    texts = batch.column("TextLog:text").to_pylist()
+    for t_ns, row_id, level, text in zip(times_ns, row_ids, levels, texts, strict=True):
+        yield t_ns, row_id, (level or [""])[0], text[0]
+
+
+def _times_ns(batch) -> np.ndarray:
+    """The `sim_time` column of a chunk's record batch, in integer nanoseconds."""
+    return batch.column(TIMELINE).to_numpy(zero_copy_only=False).astype("timedelta64[ns]").astype(np.int64)
