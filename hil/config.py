@@ -47,12 +47,14 @@ class AxisMotor(Section):
     gear_ratio: PositiveFloat = Field(1.0, le=200.0, description="motor turns per joint turn")
     screw_lead_mm: PositiveFloat | None = Field(None, le=200.0, description="Z travel per motor turn")
     rotor_inertia_kg_m2: NonNegativeFloat = 4.8e-5
+    efficiency: float = Field(1.0, gt=0.0, le=1.0, description="transmission efficiency (screw, belt or gear)")
 
 
 def _default_pullout_curve() -> tuple[tuple[float, float], ...]:
-    # Typical NEMA 23, 2 N·m holding, 24-48 V bipolar chopper drive: ~80 % of holding torque at low
-    # speed, falling roughly as 1/speed past the corner speed (~1 rev/s).
-    return ((0.0, 1.6), (180.0, 1.5), (360.0, 1.3), (720.0, 0.95), (1440.0, 0.55), (2880.0, 0.3))
+    # NEMA 23 with the paper's 2 N·m holding torque on a 36 V microstepping chopper drive: 80 % of
+    # holding at standstill, 1.3 N·m at a 3 rev/s corner, then constant power (torque ~ 1/speed).
+    return ((0.0, 1.6), (360.0, 1.5), (1080.0, 1.3), (1440.0, 0.975), (2160.0, 0.65), (2880.0, 0.4875),
+            (3600.0, 0.39), (4320.0, 0.325))
 
 
 class MotorsConfig(Section):
@@ -60,13 +62,14 @@ class MotorsConfig(Section):
 
     steps_per_rev: int = Field(6400, ge=200, le=1_000_000)
     holding_torque_n_m: PositiveFloat = 2.0
+    torque_safety_factor: float = Field(1.5, ge=1.0, le=10.0, description="needed torque x this <= pull-out torque")
     pullout_curve: tuple[tuple[NonNegativeFloat, PositiveFloat], ...] = Field(
         default_factory=_default_pullout_curve,
         description="[[motor_speed_deg_s, torque_n_m], ...] ascending in speed",
     )
-    z: AxisMotor = AxisMotor(max_speed_deg_s=1800.0, screw_lead_mm=20.0)
-    j1: AxisMotor = AxisMotor()
-    j2: AxisMotor = AxisMotor()
+    z: AxisMotor = AxisMotor(max_speed_deg_s=2880.0, screw_lead_mm=20.0, efficiency=0.9)
+    j1: AxisMotor = AxisMotor(gear_ratio=3.0, efficiency=0.95)
+    j2: AxisMotor = AxisMotor(gear_ratio=2.0, efficiency=0.95)
     j3: AxisMotor = AxisMotor()
 
     @field_validator("pullout_curve")
@@ -81,6 +84,15 @@ class MotorsConfig(Section):
     def _z_has_lead(self):
         if self.z.screw_lead_mm is None:
             raise ValueError("z.screw_lead_mm is required for the Z axis")
+        return self
+
+    @model_validator(mode="after")
+    def _curve_covers_speeds(self):
+        last = self.pullout_curve[-1][0]
+        for name, axis in zip(("z", "j1", "j2", "j3"), self.axes()):
+            if axis.max_speed_deg_s > last:
+                raise ValueError(f"{name}.max_speed_deg_s = {axis.max_speed_deg_s:g} is beyond the pull-out curve's "
+                                 f"last speed {last:g} deg/s")
         return self
 
     def axes(self) -> tuple[AxisMotor, AxisMotor, AxisMotor, AxisMotor]:
@@ -100,6 +112,7 @@ class FeederConfig(Section):
     lateral_jitter_mm: NonNegativeFloat = Field(3.0, le=50.0)
     yaw_jitter_deg: NonNegativeFloat = Field(5.0, le=90.0)
     colours: Literal["cycle", "random"] = "cycle"
+    max_on_belt: int = Field(3, ge=1, le=100, description="the next box waits while this many are on the belt")
 
 
 class ConveyorConfig(Section):
@@ -228,11 +241,20 @@ class CalibrationConfig(Section):
     model: Literal["quadratic", "homography"] = "quadratic"
     plate_cols: int = Field(8, ge=2, le=40)
     plate_rows: int = Field(5, ge=2, le=40)
-    spacing_mm: PositiveFloat = 28.0
-    circle_diameter_mm: PositiveFloat = 12.0
+    spacing_mm: PositiveFloat = Field(40.0, le=500.0, description="between circle centres (8 x 5 at 40 mm spans the view)")
+    circle_diameter_mm: PositiveFloat = Field(16.0, le=200.0, description="white discs on the dark plate")
     plate_height: Literal["box_top", "belt"] = "box_top"
-    test_points: int = Field(120, ge=6, le=100000)
+    test_points: int = Field(120, ge=6, le=100000, description="test boxes measured against ground truth")
+    boxes_per_frame: int = Field(6, ge=1, le=50, description="test boxes rendered together in one image")
+    goal_mean_mm: PositiveFloat = Field(0.25, le=100.0, description="accuracy goal: mean |error| in X and in Y")
+    goal_max_mm: PositiveFloat = Field(1.0, le=100.0, description="accuracy goal: max |error| in X and in Y")
     file: Path | None = Field(None, description="saved coefficients JSON, relative to the scenario")
+
+    @model_validator(mode="after")
+    def _circles_apart(self):
+        if self.circle_diameter_mm >= self.spacing_mm:
+            raise ValueError("circle_diameter_mm must be smaller than spacing_mm")
+        return self
 
 
 class VisionConfig(Section):
@@ -252,12 +274,12 @@ class VisionConfig(Section):
 class MotionConfig(Section):
     """Joint-space limits beyond the motors' speed, heights, dwells and blending."""
 
-    z_max_accel_mm_s2: PositiveFloat = 2000.0
-    z_max_jerk_mm_s3: PositiveFloat = 40000.0
-    joint_max_accel_deg_s2: Vec3 = (1500.0, 1500.0, 3000.0)
-    joint_max_jerk_deg_s3: Vec3 = (20000.0, 20000.0, 40000.0)
+    z_max_accel_mm_s2: PositiveFloat = 6000.0
+    z_max_jerk_mm_s3: PositiveFloat = 300000.0
+    joint_max_accel_deg_s2: Vec3 = (320.0, 640.0, 3000.0)
+    joint_max_jerk_deg_s3: Vec3 = (6400.0, 12800.0, 60000.0)
     approach_height_mm: PositiveFloat = Field(25.0, description="above the grasp/place height")
-    clearance_margin_mm: NonNegativeFloat = Field(10.0, description="above the stack top or the belt boxes")
+    clearance_margin_mm: NonNegativeFloat = Field(5.0, description="above the stack top or the belt boxes")
     blend: bool = True
     grasp_dwell_s: NonNegativeFloat = 0.10
     release_dwell_s: NonNegativeFloat = 0.10
@@ -290,6 +312,8 @@ class PhysicsConfig(Section):
     dt_s: PositiveFloat = Field(1.0 / 240.0, le=0.05)
     solver_iterations: int = Field(50, ge=1, le=1000)
     gravity_m_s2: float = Field(-9.81, ge=-100.0, le=0.0)
+    drive_position_gain: float = Field(1.0, gt=0.0, le=1.0, description="joint drive positionGain (1 = reach the target in one step)")
+    drive_velocity_gain: float = Field(1.0, gt=0.0, le=1.0, description="joint drive velocityGain on the target velocity")
 
 
 class StackConfig(Section):
@@ -303,6 +327,7 @@ class StackConfig(Section):
     drop_height_mm: NonNegativeFloat = Field(3.0, le=50.0)
     placement_jitter_mm: NonNegativeFloat = Field(0.3, le=20.0)
     placement_yaw_jitter_deg: NonNegativeFloat = Field(0.3, le=20.0)
+    place_interval_s: PositiveFloat = Field(0.3, le=10.0, description="time between box releases in `hil stack`")
 
 
 FaultKind = Literal[
@@ -339,10 +364,19 @@ class BackendConfig(Section):
     """Which backend executes the plan, and the PLC link settings."""
 
     kind: Literal["sim", "plc"] = "sim"
-    plc_url: str | None = None
-    segment_ms: PositiveFloat = Field(10.0, ge=1.0, le=1000.0)
-    heartbeat_timeout_ms: PositiveFloat = Field(500.0, le=60000.0)
+    plc_url: str | None = Field(None, description="tcp://HOST:PORT, rtu://PORT?baud=..., ascii://PORT?...")
+    segment_ms: PositiveFloat = Field(10.0, ge=1.0, le=100.0, description="PLC segment time, whole ms")
+    heartbeat_timeout_ms: PositiveFloat = Field(500.0, ge=10.0, le=30000.0, description="PLC watchdog time, whole ms")
     allow_hardware: bool = False
+    poll_ms: PositiveFloat = Field(20.0, ge=1.0, le=1000.0, description="PLC status poll and heartbeat period")
+    response_timeout_ms: PositiveFloat = Field(300.0, ge=10.0, le=10000.0, description="Modbus reply timeout")
+
+    @field_validator("segment_ms", "heartbeat_timeout_ms")
+    @classmethod
+    def _whole_ms(cls, value):
+        if value != int(value):
+            raise ValueError("must be a whole number of milliseconds (the PLC counts in ms)")
+        return value
 
 
 class Scenario(Section):

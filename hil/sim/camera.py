@@ -1,0 +1,132 @@
+"""The fixed overhead camera: pinhole model, pose, and headless rendering with pybullet's TinyRenderer.
+
+Camera frame (OpenCV convention): x along image u (right), y along image v (down), z along the
+optical axis. At `yaw_deg = 0` the camera looks straight down with u along world +X and v along
+world -Y, so the image reads like a map of the robot frame. Pixel (u, v) = (0, 0) is the centre of
+the top-left pixel. The rendered image is the ideal pinhole image; lens distortion, noise, exposure
+and JPEG are applied afterwards by `hil.vision.imaging`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+
+from hil.config import CameraConfig
+from hil.sim.bodies import Client
+from hil.units import deg_to_rad, mm_to_m
+
+NEAR_M = 0.05
+FAR_M = 3.0
+
+# Light from the camera side: top faces are lit, vertical faces get only the ambient share.
+LIGHT_DIRECTION = (0.0, 0.0, 1.0)
+LIGHT_AMBIENT = 0.2
+LIGHT_DIFFUSE = 0.8
+LIGHT_SPECULAR = 0.0
+
+# OpenGL's camera looks along -z with y up; the OpenCV camera looks along +z with y down.
+_GL_FROM_CV = np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics in pixels (square pixels, no skew)."""
+
+    fx_px: float
+    fy_px: float
+    cx_px: float
+    cy_px: float
+    width_px: int
+    height_px: int
+
+    def matrix(self) -> np.ndarray:
+        """The 3x3 camera matrix K."""
+        return np.array([[self.fx_px, 0.0, self.cx_px], [0.0, self.fy_px, self.cy_px], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One rendered image: RGB uint8 (H x W x 3) and pybullet's segmentation mask (body id per pixel, -1 empty)."""
+
+    rgb: np.ndarray
+    seg: np.ndarray
+
+
+def intrinsics_from_config(camera: CameraConfig) -> Intrinsics:
+    """Intrinsics that match pybullet's projection for the scenario's vertical field of view."""
+    fy = (camera.height_px / 2.0) / math.tan(deg_to_rad(camera.fov_deg) / 2.0)
+    # TinyRenderer samples at integer viewport coordinates and flips rows as (H - 1 - y): the optical axis
+    # lands on u = W/2, v = H/2 - 1 in pixel-centre coordinates (measured to 0.01 px on rendered discs).
+    return Intrinsics(fy, fy, camera.width_px / 2.0, camera.height_px / 2.0 - 1.0, camera.width_px, camera.height_px)
+
+
+def world_from_camera(camera: CameraConfig) -> np.ndarray:
+    """4x4 pose of the camera frame in the world frame (metres)."""
+    yaw = deg_to_rad(camera.yaw_deg)
+    x_axis = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    z_axis = np.array([0.0, 0.0, -1.0])
+    y_axis = np.cross(z_axis, x_axis)
+    pose = np.eye(4)
+    pose[:3, :3] = np.column_stack([x_axis, y_axis, z_axis])
+    pose[:3, 3] = mm_to_m(np.array(camera.position_mm))
+    return pose
+
+
+class Camera:
+    """The scenario camera: projects world points to ideal pixels and renders any pybullet client."""
+
+    def __init__(self, config: CameraConfig):
+        self.config = config
+        self.intrinsics = intrinsics_from_config(config)
+        self.world_from_camera = world_from_camera(config)
+        self.camera_from_world = np.linalg.inv(self.world_from_camera)
+        gl_view = _GL_FROM_CV @ self.camera_from_world
+        self._view = gl_view.T.reshape(-1).tolist()  # pybullet takes column-major 4x4 matrices
+        self._projection = p.computeProjectionMatrixFOV(
+            fov=config.fov_deg, aspect=config.width_px / config.height_px, nearVal=NEAR_M, farVal=FAR_M
+        )
+
+    def project(self, points_in_world_m) -> np.ndarray:
+        """Ideal (undistorted) pixel coordinates (N x 2) of world points (N x 3, metres)."""
+        points = np.atleast_2d(np.asarray(points_in_world_m, dtype=float))
+        in_camera = points @ self.camera_from_world[:3, :3].T + self.camera_from_world[:3, 3]
+        k = self.intrinsics
+        u = k.fx_px * in_camera[:, 0] / in_camera[:, 2] + k.cx_px
+        v = k.fy_px * in_camera[:, 1] / in_camera[:, 2] + k.cy_px
+        return np.column_stack([u, v])
+
+    def unproject_to_plane(self, pixels_px, plane_z_m: float) -> np.ndarray:
+        """World points (N x 3) where the rays through ideal pixels (N x 2) meet the plane z = plane_z_m."""
+        pixels = np.atleast_2d(np.asarray(pixels_px, dtype=float))
+        k = self.intrinsics
+        rays = np.column_stack(
+            [(pixels[:, 0] - k.cx_px) / k.fx_px, (pixels[:, 1] - k.cy_px) / k.fy_px, np.ones(len(pixels))]
+        )
+        rays_in_world = rays @ self.world_from_camera[:3, :3].T
+        origin = self.world_from_camera[:3, 3]
+        scale = (plane_z_m - origin[2]) / rays_in_world[:, 2]
+        return origin + rays_in_world * scale[:, None]
+
+    def render(self, client: Client) -> Frame:
+        """Render the client's scene headless (TinyRenderer): RGB and segmentation mask."""
+        width, height = self.config.width_px, self.config.height_px
+        _, _, rgba, _, seg = p.getCameraImage(
+            width,
+            height,
+            viewMatrix=self._view,
+            projectionMatrix=self._projection,
+            renderer=p.ER_TINY_RENDERER,
+            lightDirection=LIGHT_DIRECTION,
+            lightAmbientCoeff=LIGHT_AMBIENT,
+            lightDiffuseCoeff=LIGHT_DIFFUSE,
+            lightSpecularCoeff=LIGHT_SPECULAR,
+            shadow=0,
+            physicsClientId=client.id,
+        )
+        rgb = np.ascontiguousarray(np.reshape(rgba, (height, width, 4))[:, :, :3], dtype=np.uint8)
+        mask = np.reshape(seg, (height, width)).astype(np.int32)
+        return Frame(rgb=rgb, seg=mask)

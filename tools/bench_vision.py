@@ -1,0 +1,68 @@
+"""Vision timing per frame at the scenario resolution: render, imaging chain, detection, plate calibration.
+
+    python tools/bench_vision.py [SCENARIO] [--frames N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+
+from hil.config import load_scenario
+from hil.sim import calibration_scene as scene
+from hil.sim.bodies import Client
+from hil.vision.detect import detect
+from hil.vision.evaluate import calibrate
+from hil.vision.rig import CameraRig
+
+
+def _median_ms(samples_s: list[float]) -> float:
+    return 1000.0 * statistics.median(samples_s)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Time each stage over N frames of random boxes and print the medians (ms per frame)."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("scenario", nargs="?", default="default")
+    parser.add_argument("--frames", type=int, default=20)
+    args = parser.parse_args(argv)
+    scenario = load_scenario(args.scenario)
+    rng = np.random.default_rng(scenario.seed)
+    rig = CameraRig(scenario.camera)
+    client = Client.connect()
+    render_s, imaging_s, detect_s, blobs = [], [], [], 0
+    try:
+        scene.add_belt(client, scenario)
+        for _ in range(args.frames):
+            boxes = scene.add_test_boxes(client, scenario, rig.camera, rng, scenario.vision.calibration.boxes_per_frame)
+            start = time.perf_counter()
+            frame = rig.render(client)
+            rendered = time.perf_counter()
+            image = rig.imaging.apply(frame.rgb, rng)
+            imaged = time.perf_counter()
+            blobs += len(detect(image, scenario.vision))
+            detected = time.perf_counter()
+            render_s.append(rendered - start)
+            imaging_s.append(imaged - rendered)
+            detect_s.append(detected - imaged)
+            scene.remove_bodies(client, [b.body for b in boxes])
+    finally:
+        client.disconnect()
+    start = time.perf_counter()
+    calibrate(scenario, np.random.default_rng(scenario.seed))
+    calibrate_s = time.perf_counter() - start
+    camera = scenario.camera
+    size = f"{camera.width_px}x{camera.height_px}"
+    print(f"frames: {args.frames} at {size}, {blobs} blobs detected ({scenario.vision.method})")
+    print(f"render (TinyRenderer):         {_median_ms(render_s):7.1f} ms/frame")
+    print(f"imaging (lens, noise, JPEG):   {_median_ms(imaging_s):7.1f} ms/frame")
+    print(f"detection:                     {_median_ms(detect_s):7.1f} ms/frame")
+    print(f"calibrate (plate + {scenario.vision.calibration.test_points} test boxes): {calibrate_s:7.2f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
