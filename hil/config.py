@@ -112,7 +112,7 @@ class FeederConfig(Section):
     lateral_jitter_mm: NonNegativeFloat = Field(3.0, le=50.0)
     yaw_jitter_deg: NonNegativeFloat = Field(5.0, le=90.0)
     colours: Literal["cycle", "random"] = "cycle"
-    max_on_belt: int = Field(3, ge=1, le=100, description="the next box waits while this many are on the belt")
+    max_on_belt: int = Field(2, ge=1, le=100, description="the next box waits while this many are on the belt")
 
 
 class ConveyorConfig(Section):
@@ -274,15 +274,15 @@ class VisionConfig(Section):
 class MotionConfig(Section):
     """Joint-space limits beyond the motors' speed, heights, dwells and blending."""
 
-    z_max_accel_mm_s2: PositiveFloat = 6000.0
-    z_max_jerk_mm_s3: PositiveFloat = 300000.0
-    joint_max_accel_deg_s2: Vec3 = (320.0, 640.0, 3000.0)
-    joint_max_jerk_deg_s3: Vec3 = (6400.0, 12800.0, 60000.0)
+    z_max_accel_mm_s2: PositiveFloat = Field(6000.0, description="Z acceleration limit (checked by the torque check)")
+    z_max_jerk_mm_s3: PositiveFloat = Field(300000.0, description="Z jerk limit")
+    joint_max_accel_deg_s2: Vec3 = Field((320.0, 640.0, 3000.0), description="j1, j2, j3 acceleration limits")
+    joint_max_jerk_deg_s3: Vec3 = Field((6400.0, 12800.0, 60000.0), description="j1, j2, j3 jerk limits")
     approach_height_mm: PositiveFloat = Field(25.0, description="above the grasp/place height")
     clearance_margin_mm: NonNegativeFloat = Field(5.0, description="above the stack top or the belt boxes")
-    blend: bool = True
-    grasp_dwell_s: NonNegativeFloat = 0.10
-    release_dwell_s: NonNegativeFloat = 0.10
+    blend: bool = Field(True, description="overlap vertical and horizontal motion above the clearance height")
+    grasp_dwell_s: NonNegativeFloat = Field(0.10, le=10.0, description="standstill at the pick while the vacuum builds")
+    release_dwell_s: NonNegativeFloat = Field(0.10, le=10.0, description="standstill at the place while the box lets go")
     control_dt_s: PositiveFloat = Field(1.0 / 240.0, le=0.1)
 
     @field_validator("joint_max_accel_deg_s2", "joint_max_jerk_deg_s3")

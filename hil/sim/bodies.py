@@ -47,7 +47,7 @@ def create_box(
         baseCollisionShapeIndex=collision,
         baseVisualShapeIndex=visual,
         basePosition=position_m,
-        baseOrientation=p.getQuaternionFromEuler((0.0, 0.0, yaw_rad)),
+        baseOrientation=p.getQuaternionFromEuler((0.0, 0.0, yaw_rad), physicsClientId=client.id),
         physicsClientId=client.id,
     )
     p.changeDynamics(

@@ -1,0 +1,271 @@
+"""A friction-driven belt conveyor with an end stop and a photo-eye, and the feeder that loads it.
+
+The belt runs in -X. Its moving surface is a "treadmill": one long prismatic link under velocity
+control, shifted back by `_WRAP_M` with `resetJointState` whenever it has travelled that far, so
+boxes are carried only by friction and the belt never runs out. The static part of the conveyor
+body carries the end stop (its face at `pick_x - box_length / 2`, so a box resting against it is
+centred on the pick point) and the drawn belt surface; the moving link has no visual, so a camera
+sees a still belt.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+
+from hil.config import Scenario
+from hil.errors import ConfigError
+from hil.sim.bodies import Client
+from hil.sim.boxes import Box
+from hil.sim.events import EventLog
+from hil.sim.pose import Pose
+from hil.units import deg_to_rad, mm_to_m
+
+# Belt travel between wraps; the moving link is this much longer than the conveyor.
+_WRAP_M = 0.2
+_BELT_THICKNESS_M = 0.01
+_BELT_MASS_KG = 2.0
+# Far above any friction load of a queue of boxes: the belt speed does not sag.
+_BELT_FORCE_N = 1000.0
+_STOP_THICKNESS_M = 0.02
+_STOP_ABOVE_BOX_M = 0.002
+_SLAB_THICKNESS_M = 0.04
+# Boxes are put down this far above the belt and fall onto it.
+_DROP_M = 0.001
+_BELT_RGBA = (0.18, 0.18, 0.2, 1.0)
+_STOP_RGBA = (0.55, 0.57, 0.6, 1.0)
+
+
+class Conveyor:
+    """The belt body: speed control, jam switch, wrap-around and the photo-eye at the end stop."""
+
+    def __init__(self, client: Client, scenario: Scenario, events: EventLog):
+        self._client = client
+        self._events = events
+        config = scenario.conveyor
+        box_x_m, _, box_h_m = (mm_to_m(s) for s in scenario.boxes.size_mm)
+        self.speed_m_s = float(mm_to_m(config.speed_mm_s))
+        self.length_m = float(mm_to_m(config.length_mm))
+        self.width_m = float(mm_to_m(config.width_mm))
+        self.top_z_m = float(mm_to_m(config.top_z_mm))
+        self.pick_xy_m = (float(mm_to_m(config.pick_x_mm)), float(mm_to_m(config.pick_y_mm)))
+        self.end_x_m = self.pick_xy_m[0] - box_x_m / 2.0
+        self.spawn_distance_m = float(mm_to_m(config.feeder.spawn_distance_mm))
+        self._eye_z_m = self.top_z_m + box_h_m / 2.0
+        self.body_id = self._build(stop_height_m=box_h_m + _STOP_ABOVE_BOX_M, friction=config.friction)
+        self.jammed = False
+        p.resetJointState(self.body_id, 0, _WRAP_M, physicsClientId=client.id)
+        self._drive()
+
+    def _build(self, *, stop_height_m: float, friction: float) -> int:
+        cid = self._client.id
+        stop_half = (_STOP_THICKNESS_M / 2.0, self.width_m / 2.0, stop_height_m / 2.0)
+        stop_centre = (-_STOP_THICKNESS_M / 2.0, 0.0, stop_height_m / 2.0)
+        slab_half = (self.length_m / 2.0, self.width_m / 2.0, _SLAB_THICKNESS_M / 2.0)
+        slab_centre = (self.length_m / 2.0, 0.0, -_SLAB_THICKNESS_M / 2.0)
+        stop = p.createCollisionShape(
+            p.GEOM_BOX, halfExtents=stop_half, collisionFramePosition=stop_centre, physicsClientId=cid
+        )
+        visual = p.createVisualShapeArray(
+            shapeTypes=[p.GEOM_BOX, p.GEOM_BOX],
+            halfExtents=[slab_half, stop_half],
+            visualFramePositions=[slab_centre, stop_centre],
+            rgbaColors=[_BELT_RGBA, _STOP_RGBA],
+            physicsClientId=cid,
+        )
+        belt_length_m = self.length_m + _WRAP_M
+        belt = p.createCollisionShape(
+            p.GEOM_BOX, halfExtents=(belt_length_m / 2.0, self.width_m / 2.0, _BELT_THICKNESS_M / 2.0), physicsClientId=cid
+        )
+        # The base frame sits on the belt's centre line at the end-stop face, at belt-top height;
+        # at joint value q the belt covers x in [end - wrap + q, end + length + q], q in [0, wrap].
+        body = p.createMultiBody(
+            baseMass=0.0,
+            baseCollisionShapeIndex=stop,
+            baseVisualShapeIndex=visual,
+            basePosition=(self.end_x_m, self.pick_xy_m[1], self.top_z_m),
+            linkMasses=[_BELT_MASS_KG],
+            linkCollisionShapeIndices=[belt],
+            linkVisualShapeIndices=[-1],
+            linkPositions=[(belt_length_m / 2.0 - _WRAP_M, 0.0, -_BELT_THICKNESS_M / 2.0)],
+            linkOrientations=[(0, 0, 0, 1)],
+            linkInertialFramePositions=[(0, 0, 0)],
+            linkInertialFrameOrientations=[(0, 0, 0, 1)],
+            linkParentIndices=[0],
+            linkJointTypes=[p.JOINT_PRISMATIC],
+            linkJointAxis=[(1, 0, 0)],
+            physicsClientId=cid,
+        )
+        p.changeDynamics(
+            body, 0, lateralFriction=friction, frictionAnchor=1,
+            activationState=p.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=cid,
+        )
+        return body
+
+    def _drive(self) -> None:
+        speed = 0.0 if self.jammed else -self.speed_m_s
+        p.setJointMotorControl2(
+            self.body_id, 0, p.VELOCITY_CONTROL, targetVelocity=speed, force=_BELT_FORCE_N,
+            physicsClientId=self._client.id,
+        )
+
+    def set_jammed(self, jammed: bool) -> None:
+        """Stop the belt (a jam) or let it run again."""
+        if jammed == self.jammed:
+            return
+        self.jammed = jammed
+        self._drive()
+        self._events.emit("belt_jammed" if jammed else "belt_running", "belt stopped" if jammed else "belt running")
+
+    def belt_velocity_m_s(self) -> float:
+        """Measured belt surface velocity along X (negative while running)."""
+        return p.getJointState(self.body_id, 0, physicsClientId=self._client.id)[1]
+
+    def update(self) -> None:
+        """After a physics step: shift the treadmill link back once it has run a wrap length."""
+        q, qd = p.getJointState(self.body_id, 0, physicsClientId=self._client.id)[:2]
+        if q < 0.0:
+            p.resetJointState(self.body_id, 0, q + _WRAP_M, qd, physicsClientId=self._client.id)
+
+    def box_present(self) -> bool:
+        """Photo-eye: True when something interrupts the beam across the belt at the pick point."""
+        y0, x = self.pick_xy_m[1], self.pick_xy_m[0]
+        half = self.width_m / 2.0 + 0.005
+        hit = p.rayTest(
+            (x, y0 - half, self._eye_z_m), (x, y0 + half, self._eye_z_m), physicsClientId=self._client.id
+        )[0]
+        return hit[0] not in (-1, self.body_id)
+
+    def bodies_on_belt(self, centre_xy_m: tuple[float, float], half_xy_m: tuple[float, float], height_m: float) -> set[int]:
+        """Bodies whose bounding boxes reach into a zone on the belt, up to `height_m` above it."""
+        (x, y), (hx, hy) = centre_xy_m, half_xy_m
+        found = p.getOverlappingObjects(
+            (x - hx, y - hy, self.top_z_m),
+            (x + hx, y + hy, self.top_z_m + height_m),
+            physicsClientId=self._client.id,
+        )
+        return {body for body, _ in found or ()}
+
+    def boxes_on_belt(self, boxes: Mapping[int, Box], height_m: float) -> int:
+        """How many of `boxes` lie on the belt (anywhere along it, up to `height_m` above it)."""
+        centre = (self.end_x_m + self.length_m / 2.0, self.pick_xy_m[1])
+        found = self.bodies_on_belt(centre, (self.length_m / 2.0, self.width_m / 2.0), height_m)
+        return len(found & boxes.keys())
+
+    def spawn_pose(self, offset_y_m: float, yaw_rad: float, height_m: float) -> Pose:
+        """Where the feeder puts a box: `spawn_distance_mm` upstream of the pick point, just above the belt."""
+        x = self.pick_xy_m[0] + self.spawn_distance_m
+        z = self.top_z_m + height_m / 2.0 + _DROP_M
+        orientation = p.getQuaternionFromEuler((0.0, 0.0, yaw_rad), physicsClientId=self._client.id)
+        return Pose((x, self.pick_xy_m[1] + offset_y_m, z), tuple(orientation))
+
+
+@dataclass(frozen=True)
+class FeedItem:
+    """One scheduled box: its number (1-based), due time, lateral offset, yaw, colour and size."""
+
+    number: int
+    due_s: float
+    offset_y_m: float
+    yaw_rad: float
+    colour: str
+    size_m: tuple[float, float, float]
+
+
+def plan_feed(scenario: Scenario, rng: np.random.Generator) -> tuple[FeedItem, ...]:
+    """The feeder schedule for `boxes.count` boxes, all random draws made up front."""
+    feeder, boxes = scenario.conveyor.feeder, scenario.boxes
+    n = boxes.count
+    offsets = rng.uniform(-1.0, 1.0, n) * mm_to_m(feeder.lateral_jitter_mm)
+    yaws = rng.uniform(-1.0, 1.0, n) * deg_to_rad(feeder.yaw_jitter_deg)
+    names = [c.name for c in boxes.colours]
+    picks = rng.integers(0, len(names), n) if feeder.colours == "random" else np.arange(n) % len(names)
+    sizes = mm_to_m(np.asarray(boxes.size_mm) + rng.uniform(-1.0, 1.0, (n, 3)) * boxes.size_tolerance_mm)
+    return tuple(
+        FeedItem(
+            number=i + 1,
+            due_s=feeder.first_at_s + i * feeder.interval_s,
+            offset_y_m=float(offsets[i]),
+            yaw_rad=float(yaws[i]),
+            colour=names[int(picks[i])],
+            size_m=tuple(float(s) for s in sizes[i]),
+        )
+        for i in range(n)
+    )
+
+
+def check_feeder_fits(scenario: Scenario) -> None:
+    """Raise ConfigError when the feeder would put boxes beyond the belt's upstream end."""
+    conveyor = scenario.conveyor
+    box_x_mm = scenario.boxes.size_mm[0]
+    reach_mm = conveyor.feeder.spawn_distance_mm + box_x_mm
+    if reach_mm > conveyor.length_mm:
+        raise ConfigError(
+            f"{scenario.source}: conveyor.feeder.spawn_distance_mm: {conveyor.feeder.spawn_distance_mm:g} puts boxes "
+            f"beyond the belt's end (length_mm = {conveyor.length_mm:g}, box {box_x_mm:g} mm long)"
+        )
+
+
+class Feeder:
+    """Puts the planned boxes on the belt when due, waiting while the belt is full (`max_on_belt`)
+    or the spawn spot is still occupied."""
+
+    def __init__(
+        self,
+        plan: tuple[FeedItem, ...],
+        conveyor: Conveyor,
+        spawn: Callable[[FeedItem, Pose], Box],
+        boxes: Mapping[int, Box],
+        events: EventLog,
+        *,
+        max_on_belt: int,
+    ):
+        self._plan = plan
+        self._next = 0
+        self._waiting = False
+        self._conveyor = conveyor
+        self._spawn = spawn
+        self._boxes = boxes
+        self._events = events
+        self._max_on_belt = max_on_belt
+
+    @property
+    def pending(self) -> int:
+        """Boxes not yet put on the belt."""
+        return len(self._plan) - self._next
+
+    def update(self, time_s: float) -> None:
+        """Spawn the next box when it is due and its spot on the belt is free."""
+        if self._next >= len(self._plan) or time_s < self._plan[self._next].due_s:
+            return
+        item = self._plan[self._next]
+        pose = self._conveyor.spawn_pose(item.offset_y_m, item.yaw_rad, item.size_m[2])
+        reason = self._blocked(item, pose)
+        if reason:
+            if not self._waiting:
+                self._events.emit("feeder_waiting", f"feed item {item.number} waits: {reason}")
+                self._waiting = True
+            return
+        self._waiting = False
+        self._next += 1
+        box = self._spawn(item, pose)
+        x_mm, y_mm, _ = (1000.0 * v for v in pose.position_m)
+        self._events.emit(
+            "box_spawned",
+            f"box {box.number} ({box.colour}) on the belt at x = {x_mm:.1f}, y = {y_mm:.1f} mm, "
+            f"yaw {np.degrees(item.yaw_rad):+.2f} deg",
+            box=box.number,
+        )
+
+    def _blocked(self, item: FeedItem, pose: Pose) -> str:
+        on_belt = self._conveyor.boxes_on_belt(self._boxes, 1.5 * item.size_m[2])
+        if on_belt >= self._max_on_belt:
+            return f"{on_belt} boxes on the belt (max_on_belt = {self._max_on_belt})"
+        # The footprint of a box at any yaw fits in a square of its diagonal.
+        radius = float(np.hypot(*item.size_m[:2])) / 2.0
+        if self._conveyor.bodies_on_belt(pose.position_m[:2], (radius, radius), item.size_m[2]) & self._boxes.keys():
+            return "its spot on the belt is occupied"
+        return ""
