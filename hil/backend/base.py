@@ -1,0 +1,111 @@
+"""The Backend protocol: the only thing the cell's main loop sees of what moves the arm.
+
+A backend executes one phase profile (`hil.planning.profiles.PhaseProfile`) at a time, drives the
+vacuum valve, reads the vacuum switch, and keeps a clock: simulated time in the simulator (as
+fast as the CPU allows, deterministic), the wall clock against a PLC (real time).
+
+Contract, the same for every backend:
+- `execute(phase)` returns when the phase is over and reports it in a `PhaseResult`: completed or
+  not, and the largest tracking error per axis between the planned and the measured position.
+  A phase ending with a non-zero velocity (a blend) is followed at once by the next `execute`;
+  the backend keeps the motion going across the boundary.
+- A phase must start where the previous one ended (or where `stop` left the arm); otherwise
+  `execute` raises `PlanningError` before anything moves.
+- A motion fault (the drive stopped with an error, a following error, `stop()` called from the
+  sample hook) is a result: `completed=False` with `fault` saying why; the arm then stands still
+  and `joint_state()` tells where.
+- Losing the backend itself (link down, positions no longer known) raises `BackendError`; after
+  it only `stop()` and `close()` may be called, and `joint_state().positions_known` is False.
+- `wait(duration_s)` lets time pass with the arm holding still: physics steps in simulation, a
+  heartbeat-keeping sleep against a PLC.
+Units: z in metres, j1..j3 in radians, times in seconds; joint order (z, j1, j2, j3).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
+
+import numpy as np
+
+from hil.errors import HilError
+
+if TYPE_CHECKING:  # the protocol module stays stdlib + numpy for every backend and the cell
+    from hil.planning.profiles import PhaseProfile
+
+
+class BackendError(HilError):
+    """The backend cannot go on: its link is lost or the axis positions are no longer known."""
+
+
+@dataclass(frozen=True)
+class JointState:
+    """Measured joint state at backend time `time_s`; velocities are zero when the backend cannot measure them."""
+
+    q: np.ndarray
+    qd: np.ndarray
+    time_s: float
+    positions_known: bool = True
+
+
+@dataclass(frozen=True)
+class TrackingSample:
+    """One control sample during a phase: planned and measured positions at phase time `t_s`."""
+
+    time_s: float
+    t_s: float
+    q_planned: np.ndarray
+    q_measured: np.ndarray
+
+
+SampleHook = Callable[[TrackingSample], None]
+
+
+@dataclass(frozen=True)
+class PhaseResult:
+    """How one phase went: when it ran (backend time), whether it completed, and its tracking error."""
+
+    box: int
+    name: str
+    started_s: float
+    ended_s: float
+    completed: bool
+    max_tracking_error: np.ndarray
+    samples: int
+    fault: str | None = None
+
+    @property
+    def max_tracking_error_mm_mrad(self) -> tuple[float, float, float, float]:
+        """The largest error per axis for people: z in mm, j1..j3 in mrad."""
+        return tuple(float(v) * 1000.0 for v in self.max_tracking_error)
+
+
+@runtime_checkable
+class Backend(Protocol):
+    """What executes the plan: `SimBackend` (physics) or a PLC backend (real motors, real time)."""
+
+    @property
+    def time_s(self) -> float:
+        """The backend clock (s)."""
+
+    def joint_state(self) -> JointState:
+        """The measured joint state now."""
+
+    def execute(self, phase: PhaseProfile, *, on_sample: SampleHook | None = None) -> PhaseResult:
+        """Run one phase to its end; `on_sample` sees every control sample (and may call `stop`)."""
+
+    def set_vacuum(self, on: bool) -> None:
+        """Open or close the vacuum valve."""
+
+    def vacuum_switch(self) -> bool:
+        """The vacuum switch: True while the cup holds a box."""
+
+    def wait(self, duration_s: float) -> None:
+        """Let time pass with the arm holding still."""
+
+    def stop(self) -> None:
+        """Stop the motion as soon as possible (ramped on real drives); the arm then holds where it is."""
+
+    def close(self) -> None:
+        """Release the backend's resources; safe to call twice."""

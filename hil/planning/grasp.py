@@ -1,0 +1,119 @@
+"""Motion-aware choice of the pick and place arm configurations.
+
+`hil validate` picks the grasp with the largest joint margin; the motion planner instead picks,
+among the configurations keeping the required margin, the one with the shortest moves. A
+configuration is (tool yaw, elbow) at the pick and (flip, elbow) at the place: the box keeps
+its yaw offset to the tool while carried, and a rectangular box may be placed turned by pi.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hil.errors import PlanningError
+from hil.kinematics import ELBOWS, Elbow, ScaraGeometry, forward, inverse_array, margin_array, yaw_grid
+from hil.planning.limits import AxisLimits, rest_to_rest_time_s
+
+# One-degree tool-yaw grid for the pick candidates.
+_YAW_SAMPLES = 360
+_FLIPS = (0.0, np.pi)
+
+
+@dataclass(frozen=True)
+class PickPose:
+    """Where a box lies at the pick: centre (x_m, y_m) in the robot frame and its yaw."""
+
+    x_m: float
+    y_m: float
+    box_yaw_rad: float = 0.0
+
+
+def move_time_s(limits: AxisLimits, q_from_rad, q_to_rad) -> np.ndarray:
+    """Estimated rest-to-rest time of the revolute joints between configurations (broadcasts)."""
+    d = np.asarray(q_to_rad) - np.asarray(q_from_rad)
+    return rest_to_rest_time_s(d, limits.velocity[1:], limits.acceleration[1:], limits.jerk[1:]).max(axis=-1)
+
+
+@dataclass(frozen=True)
+class PlaceTarget:
+    """Where a box goes: cell centre (x_m, y_m), the box yaw there and, when fixed, the tool yaw there."""
+
+    xy_m: tuple[float, float]
+    box_yaw_rad: float
+    tool_rad: float | None = None
+
+
+def _pick_candidates(geometry: ScaraGeometry, pick: PickPose, place: PlaceTarget, elbows) -> np.ndarray:
+    """Every pick configuration for the allowed elbows, (n, 3) with NaN where unreachable: a tool-yaw
+    grid, or the two yaws (pi apart) that give the fixed tool yaw at the place."""
+    if place.tool_rad is None:
+        tool = yaw_grid(_YAW_SAMPLES)
+    else:
+        tool = pick.box_yaw_rad + place.tool_rad - place.box_yaw_rad + np.array(_FLIPS)
+    return np.concatenate([inverse_array(geometry, pick.x_m, pick.y_m, tool, e) for e in elbows])
+
+
+def _place_candidates(geometry: ScaraGeometry, pick: PickPose, pick_q: np.ndarray, place: PlaceTarget,
+                      elbows) -> np.ndarray:
+    """Place configurations for each pick configuration: (n, options, 3), the box kept at its grasp offset."""
+    offset = forward(geometry, pick_q)[..., 2] - pick.box_yaw_rad
+    flips = _FLIPS if place.tool_rad is None else (0.0,)
+    options = []
+    for flip in flips:
+        tool = place.box_yaw_rad + offset + flip if place.tool_rad is None else np.full_like(offset, place.tool_rad)
+        options += [inverse_array(geometry, *place.xy_m, tool, e) for e in elbows]
+    return np.stack(options, axis=-2)
+
+
+def _valid(geometry: ScaraGeometry, q: np.ndarray, min_margin_rad: float) -> np.ndarray:
+    margin = margin_array(geometry, q)
+    return np.where(np.isnan(margin), False, margin >= min_margin_rad)
+
+
+def choose_pick(
+    geometry: ScaraGeometry,
+    limits: AxisLimits,
+    from_q_rad,
+    pick: PickPose,
+    place: PlaceTarget,
+    *,
+    min_margin_rad: float,
+    elbows: tuple[Elbow, ...] = ELBOWS,
+) -> np.ndarray:
+    """The pick configuration minimising the move there from `from_q_rad` plus the best move on to the place."""
+    pick_q = _pick_candidates(geometry, pick, place, elbows)
+    place_q = _place_candidates(geometry, pick, pick_q, place, elbows)
+    onward = np.where(_valid(geometry, place_q, min_margin_rad), move_time_s(limits, pick_q[:, None], place_q), np.inf)
+    cost = move_time_s(limits, from_q_rad, pick_q) + onward.min(axis=-1)
+    cost = np.where(_valid(geometry, pick_q, min_margin_rad), cost, np.inf)
+    best = int(np.argmin(cost))
+    if not np.isfinite(cost[best]):
+        raise PlanningError(
+            f"no pick configuration at ({pick.x_m * 1e3:.1f}, {pick.y_m * 1e3:.1f}) mm reaches the place "
+            f"({place.xy_m[0] * 1e3:.1f}, {place.xy_m[1] * 1e3:.1f}) mm with the required joint margin"
+        )
+    return pick_q[best]
+
+
+def choose_place(
+    geometry: ScaraGeometry,
+    limits: AxisLimits,
+    pick_q_rad: np.ndarray,
+    pick: PickPose,
+    place: PlaceTarget,
+    *,
+    min_margin_rad: float,
+    elbows: tuple[Elbow, ...] = ELBOWS,
+) -> np.ndarray:
+    """The place configuration (flip and elbow) for the grasp held at `pick_q_rad` with the shortest move."""
+    place_q = _place_candidates(geometry, pick, np.asarray(pick_q_rad), place, elbows)
+    cost = np.where(_valid(geometry, place_q, min_margin_rad), move_time_s(limits, pick_q_rad, place_q), np.inf)
+    best = int(np.argmin(cost))
+    if not np.isfinite(cost[best]):
+        raise PlanningError(
+            f"the grasp held at the pick cannot be placed at ({place.xy_m[0] * 1e3:.1f}, "
+            f"{place.xy_m[1] * 1e3:.1f}) mm with the required joint margin"
+        )
+    return place_q[best]
