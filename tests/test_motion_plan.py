@@ -118,10 +118,12 @@ def test_blending_is_measurably_faster(default_scenario, blended):
     assert blended.cycle_times_s.mean() < unblended.cycle_times_s.mean() - 0.2
 
 
-def test_a_later_box_must_start_above_its_pick(default_scenario):
+def test_a_later_box_starting_away_from_its_pick_first_moves_above_it(default_scenario):
     planner = MotionPlanner(default_scenario)
-    with pytest.raises(PlanningError, match="box 2: the start .* is not above the pick"):
-        planner.plan_box(2, planner.home_state(), nominal_pick(default_scenario))
+    plan = planner.plan_box(2, planner.home_state(), nominal_pick(default_scenario))
+    assert plan.phases[0].name == "home_to_approach"
+    above_pick = planner.plan_box(3, plan.phase("home_to_approach").end, nominal_pick(default_scenario))
+    assert above_pick.phases[0].name == "descend_pick"
 
 
 def test_a_place_above_the_z_stroke_is_a_planning_error_naming_box_phase_and_joint(default_scenario):

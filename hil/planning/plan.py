@@ -143,20 +143,21 @@ class MotionPlanner:
     def plan_box(self, box: int, start: AxisState, pick: PickPose, next_pick: PickPose | None = None) -> BoxPlan:
         """The phases of box `box` (1-based) from `start`; the return goes above `next_pick`, or home when None.
 
-        Box 1 starts anywhere (normally home) and gets a home_to_approach phase; a later box must
-        start where the previous box's return ended, straight above its pick.
+        Box 1, and a later box whose start is not straight above its pick (the arm waited at home
+        for it), get a home_to_approach phase; otherwise the box starts where the previous box's
+        return ended, above its pick.
         """
         if not 1 <= box <= len(self.cells):
             raise PlanningError(f"box {box}: no such pallet cell (1..{len(self.cells)})")
         cell = self.cells[box - 1]
         before, after = self.stack_top_z_m(box - 1), self.stack_top_z_m(box)
         phases: list[PhaseProfile] = []
-        if box == 1:
+        if box == 1 or not self._above_pick(start, pick):
             pick_q = self._choose_pick(box, start.q[1:], pick, cell)
             phases.append(self._horizontal(box, "home_to_approach", start, self._pick_entry(pick_q),
                                            carrying=False, stack_top_z_m=before))
         else:
-            pick_q = self._check_above_pick(box, start, pick)
+            pick_q = np.array(start.q[1:])
         place_q = self._choose_place(box, pick_q, pick, cell)
         grasp = AxisState.at_rest([self._z(self._heights.grasp_z_m), *pick_q])
         place = AxisState.at_rest([self._z(cell.top_z_m), *place_q])
@@ -263,14 +264,9 @@ class MotionPlanner:
         except PlanningError as exc:
             raise PlanningError(f"box {box}: {exc}") from None
 
-    def _check_above_pick(self, box: int, start: AxisState, pick: PickPose) -> np.ndarray:
+    def _above_pick(self, start: AxisState, pick: PickPose) -> bool:
         x, y, _ = forward(self.geometry, start.q[1:])
-        if np.hypot(x - pick.x_m, y - pick.y_m) > _ABOVE_PICK_TOL_M:
-            raise PlanningError(
-                f"box {box}: the start ({x * 1e3:.1f}, {y * 1e3:.1f}) mm is not above the pick "
-                f"({pick.x_m * 1e3:.1f}, {pick.y_m * 1e3:.1f}) mm"
-            )
-        return np.array(start.q[1:])
+        return bool(np.hypot(x - pick.x_m, y - pick.y_m) <= _ABOVE_PICK_TOL_M)
 
     # ------------------------------------------------------------ phases
 

@@ -105,15 +105,20 @@ def calibrate_pairs(pairs: Pairs, *, model: Model) -> CalibrationResult:
     return fit_and_score(pairs, pairs, model=model)
 
 
+def _plate_pairs(scenario: Scenario, rig: CameraRig, client: Client, rng: np.random.Generator):
+    scene.add_belt(client, scenario)
+    plate = scene.add_plate(client, scenario)
+    pairs = plate_pairs(scenario, rig, client, plate, rng)
+    scene.remove_bodies(client, plate.bodies)
+    return pairs, plate
+
+
 def calibrate(scenario: Scenario, rng: np.random.Generator, *, model: Model | None = None) -> CalibrationResult:
     """Calibrate from the rendered plate and score on `test_points` rendered test boxes."""
     rig = CameraRig(scenario.camera)
     client = Client.connect()
     try:
-        scene.add_belt(client, scenario)
-        plate = scene.add_plate(client, scenario)
-        pairs = plate_pairs(scenario, rig, client, plate, rng)
-        scene.remove_bodies(client, plate.bodies)
+        pairs, plate = _plate_pairs(scenario, rig, client, rng)
         tests, missed = box_pairs(scenario, rig, client, rng)
     finally:
         client.disconnect()
@@ -122,10 +127,20 @@ def calibrate(scenario: Scenario, rng: np.random.Generator, *, model: Model | No
     )
 
 
+def plate_calibration(scenario: Scenario, rng: np.random.Generator) -> Calibration:
+    """Fit the scenario's model to the rendered plate only (no test boxes): what a cell does at start-up."""
+    client = Client.connect()
+    try:
+        pairs, plate = _plate_pairs(scenario, CameraRig(scenario.camera), client, rng)
+    finally:
+        client.disconnect()
+    return Calibration.fit(scenario.vision.calibration.model, pairs.pixels_px, pairs.world_mm, plane_z_m=plate.plane_z_m)
+
+
 def scenario_calibration(scenario: Scenario, rng: np.random.Generator) -> Calibration:
     """The map the cell uses: `vision.calibration.file` when the scenario names one, else a fresh plate fit."""
     path = scenario.vision.calibration.file
-    return Calibration.load(path) if path is not None else calibrate(scenario, rng).calibration
+    return Calibration.load(path) if path is not None else plate_calibration(scenario, rng)
 
 
 def detect_circles(image: np.ndarray, scenario: Scenario, *, min_area_px: float) -> list[Blob]:

@@ -1,0 +1,109 @@
+"""`hil plc-emulator`: the PLC mailbox program emulated behind a Modbus TCP or serial RTU/ASCII server."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+from hil.cli.common import EXIT_OK, add_json_option, console, write_json
+from hil.errors import ConfigError
+from hil.plc.client import PlcUrl
+from hil.plc.emulator import PlcEmulator
+from hil.plc.registers import FIELDS, MAILBOX_VERSION, STATUS_FIRST, d_address
+
+_SERIAL_OPTIONS = ("framer", "baud", "parity", "bytesize", "stopbits")
+
+
+def register(subparsers) -> None:
+    """Add the `plc-emulator` subcommand."""
+    parser = subparsers.add_parser(
+        "plc-emulator",
+        help="emulate the PLC mailbox over Modbus TCP or serial RTU/ASCII",
+        description="Serve the Delta PLC mailbox (the program in hil/plc/program) with the program's semantics: "
+        "segment tables executed in real time, pulse counters, the heartbeat watchdog, stop and reset, the vacuum "
+        "valve and switch. Reads anywhere in X, Y, M and D answer; writes outside the mailbox get a Modbus "
+        "exception. Runs until Ctrl-C (or --duration-s).",
+    )
+    parser.add_argument("--host", default="127.0.0.1", help="TCP address to bind (default 127.0.0.1)")
+    parser.add_argument("--port", type=int, default=5020, help="TCP port (default 5020; 0 picks a free one)")
+    parser.add_argument("--serial", metavar="PORT", help="serve Modbus RTU/ASCII on this serial port instead of TCP")
+    parser.add_argument("--framer", choices=("rtu", "ascii"), help="serial framing (default rtu)")
+    parser.add_argument("--baud", type=int, help="serial baud rate (default 115200)")
+    parser.add_argument("--parity", choices=("N", "E", "O"), help="serial parity (default N)")
+    parser.add_argument("--bytesize", type=int, choices=(7, 8), help="serial data bits (default 8)")
+    parser.add_argument("--stopbits", type=int, choices=(1, 2), help="serial stop bits (default 1)")
+    parser.add_argument("--station", type=int, default=1, help="serial station number (default 1; TCP answers any)")
+    parser.add_argument("--scan-ms", type=float, default=1.0, help="PLC scan time for the heartbeat word (default 1)")
+    parser.add_argument("--vacuum-delay-ms", type=float, default=50.0,
+                        help="vacuum switch response after the valve switches (default 50)")
+    parser.add_argument("--duration-s", type=float, default=None, help="stop after this many seconds")
+    add_json_option(parser)
+    parser.set_defaults(handler=run)
+
+
+def _check(args) -> None:
+    if args.serial is None:
+        given = [f"--{name}" for name in _SERIAL_OPTIONS if getattr(args, name) is not None]
+        if given:
+            raise ConfigError(f"{given[0]}: needs --serial PORT")
+        if not 0 <= args.port <= 65535:
+            raise ConfigError(f"--port {args.port}: must be within 0..65535")
+    if not 1 <= args.station <= 247:
+        raise ConfigError(f"--station {args.station}: must be within 1..247")
+    if args.baud is not None and not 300 <= args.baud <= 921600:
+        raise ConfigError(f"--baud {args.baud}: must be within 300..921600")
+    if not 0.1 <= args.scan_ms <= 100.0:
+        raise ConfigError(f"--scan-ms {args.scan_ms:g}: must be within 0.1..100")
+    if not 0.0 <= args.vacuum_delay_ms <= 10000.0:
+        raise ConfigError(f"--vacuum-delay-ms {args.vacuum_delay_ms:g}: must be within 0..10000")
+    if args.duration_s is not None and not args.duration_s > 0:
+        raise ConfigError(f"--duration-s {args.duration_s:g}: must be greater than 0")
+
+
+async def _serve(args, emulator: PlcEmulator) -> str:
+    try:
+        if args.serial is None:
+            host, port = await emulator.start_tcp(args.host, args.port)
+            where = f"Modbus TCP on {host}:{port} (any unit id)"
+        else:
+            url = PlcUrl(args.framer or "rtu", args.serial, port=0, station=args.station, baud=args.baud or 115200,
+                         parity=args.parity or "N", bytesize=args.bytesize or 8, stopbits=args.stopbits or 1)
+            await emulator.start_serial(url.host, framer=url.scheme, baudrate=url.baud, bytesize=url.bytesize,
+                                        parity=url.parity, stopbits=url.stopbits)
+            where = f"Modbus {url.scheme.upper()} on {url}"
+    except RuntimeError:
+        target = f"--serial {args.serial}" if args.serial else f"--host {args.host} --port {args.port}"
+        raise ConfigError(f"{target}: cannot serve there (in use, missing or not permitted)") from None
+    status = d_address(STATUS_FIRST)
+    console.print(f"hil plc-emulator: {where}, mailbox version {MAILBOX_VERSION}; status block D{STATUS_FIRST} "
+                  f"(address {status}), positions D{FIELDS['position'].d}. Ctrl-C stops.")
+    try:
+        if args.duration_s is None:
+            await asyncio.Event().wait()
+        else:
+            await asyncio.sleep(args.duration_s)
+    finally:
+        await emulator.stop()
+    return where
+
+
+def run(args) -> int:
+    """Serve until interrupted or the duration ends; write the final machine state with --json."""
+    _check(args)
+    emulator = PlcEmulator(station=args.station, scan_s=args.scan_ms / 1000.0,
+                           vacuum_delay_s=args.vacuum_delay_ms / 1000.0)
+    try:
+        asyncio.run(_serve(args, emulator))
+    except KeyboardInterrupt:
+        pass
+    console.print("hil plc-emulator: stopped")
+    machine = emulator.machine
+    if machine is not None:
+        machine.advance(time.monotonic())  # the event loop's clock
+        write_json(args.json, {
+            "mailbox_version": MAILBOX_VERSION,
+            "state": machine.state.name,
+            "fault": machine.fault.name,
+            "positions": [int(c) for c in machine.position()],
+        })
+    return EXIT_OK

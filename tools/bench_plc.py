@@ -1,0 +1,162 @@
+"""The PLC link: latency, poll rate, command-to-first-pulse, table download, and sim vs emulated PLC.
+
+Measured against the emulator on loopback Modbus TCP and on Modbus RTU through a pty pair (a pty
+has no baud-rate delay, so the RTU figures are the software's own; the link-timing table prints
+what the wire adds at real baud rates).
+
+    python tools/bench_plc.py [--requests 300] [--boxes 1] [--no-runs]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from hil.backend.plc import PlcBackend
+from hil.backend.sim import SimBackend
+from hil.config import load_scenario
+from hil.planning.plan import plan_scenario
+from hil.plc.client import PlcClient
+from hil.plc.emulator import EmulatorThread
+from hil.plc.pty import PtyPair
+from hil.plc.pulses import segment_table
+from hil.plc.registers import BANKS, MAX_WRITE_WORDS, SEGMENT_WORDS, STATUS_WORDS
+
+SEGMENT_MS = 10
+
+
+# ---------------------------------------------------------------- link arithmetic
+
+
+def rtu_characters(words: int) -> float:
+    """Characters on the wire to write `words` registers in FC16 requests (with replies and silences)."""
+    requests = -(-words // MAX_WRITE_WORDS)
+    return 2 * words + requests * (9 + 8 + 7)
+
+
+def ascii_characters(words: int) -> float:
+    """The same in Modbus ASCII: two characters per byte, plus ':', LRC and CR LF, no CRC."""
+    requests = -(-words // MAX_WRITE_WORDS)
+    return 4 * words + requests * (19 + 17)
+
+
+def poll_characters(ascii_framing: bool) -> float:
+    """One poll: heartbeat write (FC06) and the status read (FC03)."""
+    if ascii_framing:
+        return 17 + 17 + 17 + (1 + 2 * (5 + 2 * STATUS_WORDS) + 2)
+    return 8 + 8 + 8 + (5 + 2 * STATUS_WORDS) + 4 * 3.5
+
+
+def print_link_table() -> None:
+    """Time on the wire for one second of motion and for one poll at the usual serial settings."""
+    words = 1000 // SEGMENT_MS * SEGMENT_WORDS
+    print(f"link arithmetic: one second of motion = {words} words at {SEGMENT_MS} ms segments")
+    for name, baud, bits, chars in (
+        ("RTU 9600 8E1", 9600, 11, rtu_characters(words)),
+        ("RTU 115200 8E1", 115200, 11, rtu_characters(words)),
+        ("ASCII 9600 7E1", 9600, 10, ascii_characters(words)),
+    ):
+        poll = poll_characters(name.startswith("ASCII"))
+        print(f"  {name:15s} table {chars:6.0f} chars = {chars * bits / baud:6.3f} s   "
+              f"poll {poll:4.0f} chars = {poll * bits / baud * 1000:6.1f} ms")
+
+
+# ---------------------------------------------------------------- measurements
+
+
+def _percentiles_ms(values_s: list[float]) -> str:
+    ms = np.asarray(values_s) * 1000.0
+    return f"mean {ms.mean():6.3f}  p50 {np.percentile(ms, 50):6.3f}  p95 {np.percentile(ms, 95):6.3f}  max {ms.max():6.3f} ms"
+
+
+def measure_link(name: str, url: str, emulator: EmulatorThread, requests: int) -> None:
+    """Round trip, poll rate, command-to-first-pulse and table download on one link."""
+    with PlcClient(url) as client:
+        client.configure(segment_ms=SEGMENT_MS, heartbeat_timeout_ms=2000)
+        trips = []
+        for _ in range(requests):
+            t0 = time.perf_counter()
+            client.read_status()
+            trips.append(time.perf_counter() - t0)
+        print(f"{name}: status read (FC03, {STATUS_WORDS} words) round trip: {_percentiles_ms(trips)}")
+
+        polls, t0 = 0, time.monotonic()
+        while time.monotonic() - t0 < 1.0:
+            client.heartbeat()
+            client.read_status()
+            polls += 1
+        print(f"{name}: poll rate (heartbeat + status) {polls / (time.monotonic() - t0):7.1f} /s")
+
+        client.set_position([0, 0, 0, 0])
+        table = segment_table([0, 0, 0, 0], np.cumsum(np.full((100, 4), 50), axis=0), SEGMENT_MS)
+        t0 = time.perf_counter()
+        client.write_table(BANKS[0], table)
+        print(f"{name}: download of 1 s of motion ({table.n_segments * SEGMENT_WORDS} words) "
+              f"{(time.perf_counter() - t0) * 1000:7.2f} ms")
+
+        to_pulse, to_seen = [], []
+        start = 0
+        for _ in range(20):
+            short = segment_table([start] * 4, np.array([[start + 20] * 4, [start + 40] * 4]), SEGMENT_MS)
+            client.write_table(BANKS[0], short)
+            sent = time.monotonic()
+            client.start(BANKS[0], short)
+            began = emulator.call(lambda machine, now: machine.started_at_s)
+            while client.read_status().positions[0] == start:
+                pass
+            to_seen.append(time.monotonic() - sent)
+            to_pulse.append(began - sent)
+            while client.read_status().moving:
+                pass
+            start += 40
+        print(f"{name}: command to first pulse (START sent -> PLC pulsing): {_percentiles_ms(to_pulse)}")
+        print(f"{name}: command to first pulse seen by a poll:             {_percentiles_ms(to_seen)}")
+
+
+def compare_runs(boxes: int) -> None:
+    """The same plan on SimBackend and on PlcBackend (embedded emulator): cycle time and end pose."""
+    scenario = load_scenario("default").with_updates({"boxes.count": boxes})
+    plan = plan_scenario(scenario)
+    planned_s = sum(p.duration_s for p in plan.phases)
+    sim = SimBackend.from_scenario(scenario, np.random.default_rng(scenario.seed), feeder=False)
+    plc = PlcBackend.connect(scenario, np.random.default_rng(scenario.seed), feeder=False)
+    try:
+        ends = {}
+        for name, backend in (("sim", sim), ("plc", plc)):
+            start_s = backend.time_s
+            for phase in plan.phases:
+                backend.execute(phase)
+            ends[name] = (backend.time_s - start_s, backend.joint_state().q)
+        print(f"runs: {boxes} box(es), planned {planned_s:.3f} s")
+        for name, (elapsed_s, _) in ends.items():
+            print(f"  {name}: {elapsed_s:.3f} s ({(elapsed_s - planned_s) / boxes * 1000:+.1f} ms per box vs plan)")
+        diff = np.abs(ends["plc"][1] - ends["sim"][1])
+        print(f"  final arm pose, plc - sim: z {diff[0] * 1e3:.4f} mm, j1..j3 {np.round(diff[1:] * 1e3, 4)} mrad")
+        twin = plc.world.robot.joint_positions() - ends["plc"][1]
+        print(f"  plc twin vs PLC counters at the end: {np.round(np.abs(twin) * 1e3, 4)} (mm, mrad)")
+    finally:
+        sim.close()
+        plc.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Print the figures."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--requests", type=int, default=300, help="status reads per round-trip figure")
+    parser.add_argument("--boxes", type=int, default=1, help="boxes in the sim vs PLC comparison")
+    parser.add_argument("--no-runs", action="store_true", help="skip the sim vs PLC comparison")
+    args = parser.parse_args(argv)
+    print_link_table()
+    with EmulatorThread.tcp() as emulator:
+        measure_link("TCP loopback", emulator.url, emulator, args.requests)
+    with PtyPair() as pty, EmulatorThread.serial(pty.b_path) as emulator:
+        measure_link("RTU pty", emulator.url.replace(pty.b_path, pty.a_path), emulator, args.requests)
+    if not args.no_runs:
+        compare_runs(args.boxes)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
