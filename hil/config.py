@@ -35,7 +35,7 @@ class RobotConfig(Section):
 
     urdf: Path = Field(description="URDF path, relative to the scenario file")
     home_z_mm: float = 250.0
-    home_joints_deg: Vec3 = (0.0, 90.0, 0.0)
+    home_joints_deg: Vec3 = (-60.0, 90.0, 0.0)
     min_margin_deg: NonNegativeFloat = Field(5.0, le=45.0)
     elbow: Literal["auto", "left", "right"] = "auto"
 

@@ -61,9 +61,9 @@ class SimBackend:
         first_s = self._dt_s - self._carry_s
         steps = max(int(np.floor((phase.duration_s - first_s) / self._dt_s + _TIME_EPS_S)) + 1, 0)
         worst = np.zeros(4)
-        for k in range(steps):
-            t_s = first_s + k * self._dt_s
-            q = phase.at_time(t_s)[0]
+        times_s = first_s + np.arange(steps) * self._dt_s
+        targets = phase.at_time(times_s)[0] if steps else np.zeros((0, 4))
+        for k, (t_s, q) in enumerate(zip(times_s, targets)):
             robot.set_targets(q)
             self.world.step()
             measured = robot.joint_positions()

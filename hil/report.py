@@ -1,0 +1,79 @@
+"""The run verdict and report: what `hil run` prints and writes with `--json`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A fault the cell detected from its own signals, and what it did about it."""
+
+    time_s: float
+    box: int | None
+    kind: str
+    detail: str
+
+    def to_json(self) -> dict:
+        """The documented `faults[]` entry."""
+        return {"time_s": round(self.time_s, 4), "box": self.box, "kind": self.kind, "detail": self.detail}
+
+
+def error_stats_mm(errors_m) -> dict[str, float | None]:
+    """Mean, max and standard deviation of |error| in mm (None when there are no samples)."""
+    values = np.abs(np.asarray(errors_m, dtype=float)) * 1000.0
+    if values.size == 0:
+        return {"mean": None, "max": None, "std": None}
+    return {"mean": round(float(values.mean()), 4), "max": round(float(values.max()), 4), "std": round(float(values.std()), 4)}
+
+
+@dataclass
+class RunReport:
+    """Everything a run measured; `to_json` gives the documented shape."""
+
+    scenario: str
+    seed: int
+    backend: str
+    boxes_requested: int
+    boxes_placed: int = 0
+    stack_valid: bool = False
+    cycle_times_s: list[float] = field(default_factory=list)
+    vision_errors_m: list[tuple[float, float]] = field(default_factory=list)
+    placement_errors_m: list[float] = field(default_factory=list)
+    max_tilt_deg: float | None = None
+    faults: list[Fault] = field(default_factory=list)
+    sim_time_s: float = 0.0
+    wall_time_s: float = 0.0
+    recording: str | None = None
+
+    @property
+    def succeeded(self) -> bool:
+        """Exit-0 condition: a valid stack with every requested box placed."""
+        return self.stack_valid and self.boxes_placed == self.boxes_requested
+
+    def to_json(self) -> dict:
+        """The documented report shape."""
+        cycles = np.asarray(self.cycle_times_s, dtype=float)
+        vision = np.asarray(self.vision_errors_m, dtype=float).reshape(-1, 2)
+        placement = error_stats_mm(self.placement_errors_m)
+        return {
+            "scenario": self.scenario,
+            "seed": self.seed,
+            "backend": self.backend,
+            "boxes_requested": self.boxes_requested,
+            "boxes_placed": self.boxes_placed,
+            "stack_valid": self.stack_valid,
+            "cycle_time_s": {
+                "mean": round(float(cycles.mean()), 4) if cycles.size else None,
+                "max": round(float(cycles.max()), 4) if cycles.size else None,
+            },
+            "vision_error_mm": {"x": error_stats_mm(vision[:, 0]), "y": error_stats_mm(vision[:, 1])},
+            "placement_error_mm": {"mean": placement["mean"], "max": placement["max"]},
+            "max_tilt_deg": None if self.max_tilt_deg is None else round(self.max_tilt_deg, 4),
+            "faults": [f.to_json() for f in self.faults],
+            "sim_time_s": round(self.sim_time_s, 4),
+            "wall_time_s": round(self.wall_time_s, 3),
+            "recording": self.recording,
+        }

@@ -1,0 +1,76 @@
+"""Wire a scenario to its backend, calibration and recorder, run the cell, and close everything.
+
+`execute_run` is what `hil run` (and a sweep) calls. Ctrl-C, SIGTERM or an error still stop the
+arm, close the backend (a PLC's axes are stopped and its watchdog disarmed) and leave a complete
+recording whose last entries say what happened.
+"""
+
+from __future__ import annotations
+
+import time
+from contextlib import ExitStack
+from pathlib import Path
+
+import numpy as np
+
+from hil.cell import CellRun, ProgressHook
+from hil.config import Scenario
+from hil.recording import default_recording_path, open_recorder, sigterm_raises
+from hil.report import RunReport
+from hil.vision.evaluate import scenario_calibration
+
+
+def open_backend(scenario: Scenario, rng: np.random.Generator, *, gui: bool = False, allow_hardware: bool = False):
+    """The scenario's backend: `SimBackend`, or `PlcBackend` (embedded emulator when no `plc_url`)."""
+    if scenario.backend.kind == "plc":
+        from hil.backend.plc import PlcBackend
+
+        return PlcBackend.connect(scenario, rng, url=scenario.backend.plc_url,
+                                  allow_hardware=allow_hardware or scenario.backend.allow_hardware, gui=gui)
+    from hil.backend.sim import SimBackend
+
+    return SimBackend.from_scenario(scenario, rng, gui=gui)
+
+
+def execute_run(
+    scenario: Scenario,
+    *,
+    record: Path | bool | None = True,
+    blend: bool | None = None,
+    gui: bool = False,
+    allow_hardware: bool = False,
+    on_progress: ProgressHook | None = None,
+) -> RunReport:
+    """Run the scenario. `record`: a path, True for `runs/TIME_NAME.rrd`, None/False for no recording."""
+    wall_start = time.perf_counter()
+    world_rng, camera_rng, calibration_rng = np.random.default_rng(scenario.seed).spawn(3)
+    path = default_recording_path(scenario.name) if record is True else (record or None)
+    calibration = scenario_calibration(scenario, calibration_rng)
+    with ExitStack() as stack:
+        stack.enter_context(sigterm_raises())
+        recorder = stack.enter_context(open_recorder(path, scenario, seed=scenario.seed, backend=scenario.backend.kind))
+        backend = open_backend(scenario, world_rng, gui=gui, allow_hardware=allow_hardware)
+        stack.callback(backend.close)
+        stack.callback(_stop_quietly, backend)  # runs before close: never leave an axis moving
+        cell = CellRun(scenario, backend.world, backend, calibration, camera_rng, recorder=recorder, blend=blend,
+                       on_progress=on_progress)
+        report = cell.run()
+        report.wall_time_s = time.perf_counter() - wall_start
+        report.recording = None if path is None else str(path)
+        data = report.to_json()
+        recorder.verdict(backend.world.time_s, passed=report.succeeded, summary=_summary(data), report=data)
+    return report
+
+
+def _stop_quietly(backend) -> None:
+    try:
+        backend.stop()
+    except Exception:  # the link may already be gone; the PLC watchdog then stops the axes itself
+        pass
+
+
+def _summary(data: dict) -> str:
+    cycle = data["cycle_time_s"]["mean"]
+    return (f"{data['boxes_placed']}/{data['boxes_requested']} boxes placed, stack "
+            f"{'valid' if data['stack_valid'] else 'INVALID'}, mean cycle "
+            f"{'-' if cycle is None else f'{cycle:.3f} s'}, {len(data['faults'])} fault(s)")
