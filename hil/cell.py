@@ -199,6 +199,7 @@ class CellRun:
         """Every control sample: signals, the recording, the vacuum watch and the next camera trigger."""
         self._eye.update()
         t_s = self.world.time_s
+        self.report.control_samples += 1
         self._sample_times[0].append(t_s)
         self._sample_times[1].append(sample.t_s)
         switch_made = self.backend.vacuum_switch()

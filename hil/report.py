@@ -47,6 +47,7 @@ class RunReport:
     sim_time_s: float = 0.0
     wall_time_s: float = 0.0
     recording: str | None = None
+    control_samples: int = 0
 
     @property
     def succeeded(self) -> bool:
@@ -76,4 +77,5 @@ class RunReport:
             "sim_time_s": round(self.sim_time_s, 4),
             "wall_time_s": round(self.wall_time_s, 3),
             "recording": self.recording,
+            "control_samples": self.control_samples,
         }

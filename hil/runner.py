@@ -20,16 +20,37 @@ from hil.report import RunReport
 from hil.vision.evaluate import scenario_calibration
 
 
-def open_backend(scenario: Scenario, rng: np.random.Generator, *, gui: bool = False, allow_hardware: bool = False):
+class _TrafficLog:
+    """Modbus requests and pulse counts into the recording, on the twin's timeline."""
+
+    def __init__(self, recorder):
+        self.recorder = recorder
+        self.world = None
+
+    def __call__(self, traffic) -> None:
+        self.recorder.modbus_request(self.world.time_s if self.world else 0.0, traffic.kind, traffic.latency_s)
+
+
+def open_backend(scenario: Scenario, rng: np.random.Generator, recorder, *, gui: bool = False,
+                 allow_hardware: bool = False):
     """The scenario's backend: `SimBackend`, or `PlcBackend` (embedded emulator when no `plc_url`)."""
     if scenario.backend.kind == "plc":
         from hil.backend.plc import PlcBackend
 
-        return PlcBackend.connect(scenario, rng, url=scenario.backend.plc_url,
-                                  allow_hardware=allow_hardware or scenario.backend.allow_hardware, gui=gui)
+        traffic = _TrafficLog(recorder)
+        backend = PlcBackend.connect(scenario, rng, url=scenario.backend.plc_url, on_traffic=traffic,
+                                     allow_hardware=allow_hardware or scenario.backend.allow_hardware, gui=gui)
+        traffic.world = backend.world
+        backend.on_pulses = recorder.pulses
+        return backend
     from hil.backend.sim import SimBackend
 
     return SimBackend.from_scenario(scenario, rng, gui=gui)
+
+
+def dry_run(scenario: Scenario) -> RunReport:
+    """The same scenario on the simulator, unrecorded: what must succeed before a PLC gets its first write."""
+    return execute_run(scenario.with_updates({"backend.kind": "sim"}), record=None)
 
 
 def execute_run(
@@ -49,7 +70,7 @@ def execute_run(
     with ExitStack() as stack:
         stack.enter_context(sigterm_raises())
         recorder = stack.enter_context(open_recorder(path, scenario, seed=scenario.seed, backend=scenario.backend.kind))
-        backend = open_backend(scenario, world_rng, gui=gui, allow_hardware=allow_hardware)
+        backend = open_backend(scenario, world_rng, recorder, gui=gui, allow_hardware=allow_hardware)
         stack.callback(backend.close)
         stack.callback(_stop_quietly, backend)  # runs before close: never leave an axis moving
         cell = CellRun(scenario, backend.world, backend, calibration, camera_rng, recorder=recorder, blend=blend,

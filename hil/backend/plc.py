@@ -21,7 +21,7 @@ from hil.backend.base import BackendError, JointState, PhaseResult, SampleHook, 
 from hil.config import Scenario
 from hil.errors import PlanningError
 from hil.planning.profiles import PhaseProfile
-from hil.plc.client import PlcClient, PlcCommError, PlcFault, PlcStatus
+from hil.plc.client import PlcClient, PlcCommError, PlcFault, PlcStatus, Traffic
 from hil.plc.driver import PHASE_GRACE_S, PlcAxisDriver
 from hil.plc.emulator import EmulatorThread
 from hil.plc.pulses import segment_times_s
@@ -52,16 +52,21 @@ class PlcBackend:
         self._fault: str | None = None
         self._lost = False
         self._closed = False
+        # Commanded (planned, at the PLC's time) vs reported pulse counts per sample, for the recording.
+        self.on_pulses: Callable[[float, np.ndarray, tuple[int, ...]], None] | None = None
 
     @classmethod
     def connect(cls, scenario: Scenario, rng: np.random.Generator, *, url: str | None = None,
-                allow_hardware: bool = False, gui: bool = False, feeder: bool = True) -> "PlcBackend":
-        """Open the PLC at `url` (or an embedded emulator), arm it, and declare the twin's home if needed."""
+                allow_hardware: bool = False, gui: bool = False, feeder: bool = True,
+                on_traffic: Callable[[Traffic], None] | None = None) -> "PlcBackend":
+        """Open the PLC at `url` (or an embedded emulator), arm it, and declare the twin's home if needed.
+
+        `on_traffic` sees every Modbus request (kind, latency) for the recording."""
         emulator = EmulatorThread.tcp().start() if url is None else None
         client = twin = None
         try:
             client = PlcClient(url or emulator.url, allow_hardware=allow_hardware,
-                               timeout_s=scenario.backend.response_timeout_ms / 1000.0)
+                               timeout_s=scenario.backend.response_timeout_ms / 1000.0, on_traffic=on_traffic)
             client.connect()
             driver = PlcAxisDriver.from_scenario(client, scenario)
             status = driver.open()
@@ -116,6 +121,8 @@ class PlcBackend:
                 planned = phase.at_time(t_s)[0]
                 worst = np.maximum(worst, np.abs(self._q - planned))
                 samples += 1
+                if self.on_pulses is not None:
+                    self.on_pulses(self.world.time_s, self.driver.scale.counts(planned), status.positions)
                 if on_sample is not None:
                     on_sample(TrackingSample(time_s=now_s, t_s=t_s, q_planned=planned, q_measured=self._q.copy()))
             if self._stop_requested:

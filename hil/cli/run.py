@@ -100,6 +100,13 @@ def run(args) -> int:
         console.print(f"[red]refused[/red]: {scenario.name} has unreachable targets (cells {failing}); "
                       f"run `hil validate` for details. Nothing moved.")
         return EXIT_NEGATIVE
+    if scenario.backend.kind == "plc":
+        if scenario.backend.plc_url:
+            from hil.plc.client import checked_plc_url
+
+            checked_plc_url(scenario.backend.plc_url, allow_hardware=args.allow_hardware or scenario.backend.allow_hardware)
+        if not _dry_run_passes(scenario):
+            return EXIT_NEGATIVE
     with ExitStack() as stack:
         progress = stack.enter_context(
             Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
@@ -125,6 +132,20 @@ def run(args) -> int:
     if args.view and report.recording:
         _open_viewer(Path(report.recording))
     return EXIT_OK if report.succeeded else EXIT_NEGATIVE
+
+
+def _dry_run_passes(scenario: Scenario) -> bool:
+    """Safety gate before the first PLC write: the same run must succeed in simulation."""
+    from hil.runner import dry_run
+
+    with console.status("dry run in simulation before the first PLC write"):
+        report = dry_run(scenario)
+    if report.succeeded:
+        console.print(f"dry run in simulation: ok ({report.boxes_placed} boxes, valid stack)")
+        return True
+    kinds = ", ".join(sorted({f.kind for f in report.faults})) or "invalid stack"
+    console.print(f"[red]refused[/red]: the dry run in simulation failed ({kinds}); nothing was sent to the PLC")
+    return False
 
 
 def _open_viewer(path: Path) -> None:

@@ -257,14 +257,20 @@ class Traffic:
 # ---------------------------------------------------------------- the client
 
 
+def checked_plc_url(url: PlcUrl | str, *, allow_hardware: bool) -> PlcUrl:
+    """The parsed URL, refused unless it is on loopback or hardware is explicitly allowed."""
+    parsed = parse_plc_url(url) if isinstance(url, str) else url
+    if not parsed.is_loopback and not allow_hardware:
+        raise ConfigError(f"PLC {parsed}: not on loopback; pass --allow-hardware to drive real hardware")
+    return parsed
+
+
 class PlcClient:
     """A synchronous Modbus connection to the mailbox; use as a context manager."""
 
     def __init__(self, url: PlcUrl | str, *, allow_hardware: bool = False, timeout_s: float = 0.3,
                  retries: int = 1, ack_timeout_s: float = 1.0, on_traffic: Callable[[Traffic], None] | None = None):
-        self.url = parse_plc_url(url) if isinstance(url, str) else url
-        if not self.url.is_loopback and not allow_hardware:
-            raise ConfigError(f"PLC {self.url}: not on loopback; pass --allow-hardware to drive real hardware")
+        self.url = checked_plc_url(url, allow_hardware=allow_hardware)
         self._ack_timeout_s = ack_timeout_s
         self._on_traffic = on_traffic
         self._seq = 0
