@@ -130,3 +130,15 @@ class Camera:
         rgb = np.ascontiguousarray(np.reshape(rgba, (height, width, 4))[:, :, :3], dtype=np.uint8)
         mask = np.reshape(seg, (height, width)).astype(np.int32)
         return Frame(rgb=rgb, seg=mask)
+
+
+def render_overview(client: Client, *, target_m, distance_m: float, yaw_deg: float, pitch_deg: float,
+                    width_px: int = 960, height_px: int = 640, fov_deg: float = 40.0) -> np.ndarray:
+    """An oblique picture of the scene (RGB uint8) for documentation, from an orbit around `target_m`."""
+    view = p.computeViewMatrixFromYawPitchRoll(target_m, distance_m, yaw_deg, pitch_deg, 0.0, 2,
+                                               physicsClientId=client.id)
+    projection = p.computeProjectionMatrixFOV(fov_deg, width_px / height_px, 0.05, 10.0, physicsClientId=client.id)
+    _, _, rgba, _, _ = p.getCameraImage(width_px, height_px, viewMatrix=view, projectionMatrix=projection,
+                                        renderer=p.ER_TINY_RENDERER, lightDirection=LIGHT_DIRECTION, shadow=1,
+                                        physicsClientId=client.id)
+    return np.ascontiguousarray(np.reshape(rgba, (height_px, width_px, 4))[:, :, :3], dtype=np.uint8)

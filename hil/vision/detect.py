@@ -42,6 +42,11 @@ class Blob:
         """True when nothing rules the blob out."""
         return self.rejected is None
 
+    def corners_px(self) -> np.ndarray:
+        """The four corners (4 x 2 px) of the blob's minimum-area rectangle."""
+        rect = (self.centroid_px, (self.length_px, self.width_px), math.degrees(self.angle_rad))
+        return cv2.boxPoints(rect)
+
 
 def to_hsv(rgb: np.ndarray) -> np.ndarray:
     """RGB uint8 to OpenCV HSV (H 0-179, S and V 0-255)."""
@@ -140,3 +145,16 @@ def detect(image: np.ndarray, vision: VisionConfig) -> list[Blob]:
         min_area_px=vision.min_area_px,
         label=lambda window, region: colour_label(hsv[window], region, vision.colours),
     )
+
+
+def draw_blobs(image: np.ndarray, blobs: list[Blob]) -> np.ndarray:
+    """A copy of the image with each blob's rectangle, centroid and label drawn (green accepted, red rejected)."""
+    out = image.copy()
+    for blob in blobs:
+        colour = (0, 230, 0) if blob.accepted else (230, 0, 0)
+        cv2.polylines(out, [np.round(blob.corners_px()).astype(np.int32)], True, colour, 2)
+        u, v = (int(round(c)) for c in blob.centroid_px)
+        cv2.drawMarker(out, (u, v), colour, cv2.MARKER_CROSS, 14, 2)
+        cv2.putText(out, blob.colour or blob.rejected or "?", (u + 8, v - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.5, colour, 1,
+                    cv2.LINE_AA)
+    return out
