@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 from rich.table import Table
@@ -11,8 +12,9 @@ from hil.cli.common import EXIT_NEGATIVE, EXIT_OK, add_json_option, console, rou
 from hil.config import load_scenario
 from hil.errors import ConfigError
 from hil.planning.pallet import pallet_cells
-from hil.sim.stack import BoxMetrics, StackReport, build_pattern, measure_stack
-from hil.sim.world import World
+
+if TYPE_CHECKING:
+    from hil.sim.stack import BoxMetrics, StackReport
 
 _MAX_SETTLE_S = 3600.0
 
@@ -97,6 +99,9 @@ def run(args) -> int:
     """Build, settle and judge the scenario's stack; print/write the result."""
     scenario = load_scenario(args.scenario)
     settle_s = _settle_s(args.settle_s, scenario.stack.settle_s)
+    from hil.sim.stack import build_pattern, measure_stack  # pybullet: only when the command runs
+    from hil.sim.world import World
+
     with World(scenario, np.random.default_rng(scenario.seed), feeder=False) as world:
         placements = build_pattern(world, pallet_cells(scenario), np.random.default_rng(scenario.seed))
         report = measure_stack(world, placements, settle_s=settle_s)
