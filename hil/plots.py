@@ -33,3 +33,31 @@ def workspace_png(path: Path, points_mm: np.ndarray, *, base_x_mm: float, max_re
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
     plt.close(fig)
+
+
+def sweep_histogram_png(path: Path, placement_errors_mm, cycle_times_s, *, title: str) -> None:
+    """Side-by-side histograms of a sweep's per-box placement error (mm) and cycle time (s)."""
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), dpi=110)
+    for ax, values, label, colour in ((axes[0], placement_errors_mm, "placement error (mm)", "tab:blue"),
+                                      (axes[1], cycle_times_s, "cycle time per box (s)", "tab:orange")):
+        values = np.asarray(values, dtype=float)
+        if values.size:
+            ax.hist(values, bins="auto", color=colour, alpha=0.8)
+            ax.axvline(float(np.percentile(values, 95)), color="k", ls="--", lw=0.8, label="p95")
+            ax.legend(fontsize=8)
+        else:
+            ax.text(0.5, 0.5, "no placed boxes", ha="center", va="center", transform=ax.transAxes)
+        ax.set_xlabel(label)
+        ax.set_ylabel("boxes")
+        ax.grid(True, lw=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def image_png(path: Path, rgb: np.ndarray) -> None:
+    """Write an RGB uint8 image as PNG."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    plt.imsave(path, rgb)

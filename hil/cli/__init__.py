@@ -14,7 +14,7 @@ from hil.cli.common import EXIT_OK, console, fail
 from hil.errors import ConfigError
 
 # Subcommand modules in help order; each defines `register(subparsers)`.
-COMMANDS = ("validate", "ik", "fk", "workspace", "stack", "plan", "calibrate", "run", "plc-emulator")
+COMMANDS = ("validate", "ik", "fk", "workspace", "stack", "plan", "calibrate", "run", "sweep", "plc-emulator")
 
 
 class _Parser(argparse.ArgumentParser):
