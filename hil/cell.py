@@ -7,9 +7,24 @@ the pick pose through the calibration. The box's phases run up to `lift_place`; 
 imaged while the arm is over the pallet (out of the camera's view), so the `return` goes straight
 above it. When no next box is ready by then, the arm returns home and waits there.
 
-The cell watches only its own signals (photo-eye, camera, vacuum switch, backend results). The
-physics world's ground truth is used for evaluation only: the vision error, which box went where
-and the stack verdict.
+The cell watches only its own signals (photo-eye, belt encoder, camera, vacuum switch, backend
+results). The physics world's ground truth is used for evaluation only: the vision error, which
+box went where and the stack verdict.
+
+Faults it detects (report `faults[].kind`) and what it does (`recovery`):
+
+| kind | signal | recovery |
+|---|---|---|
+| suction_leak | vacuum switch drops while carrying (a leak, or a load over the cup's limit) | re-home: box written off, the next box fills the cell |
+| missing_box | photo-eye clear 1.5 feed periods after the last arrival | skip: box written off |
+| conveyor_jam | belt encoder below half speed | wait for the belt; stop after JAM_TIMEOUT_S |
+| camera_blackout / camera_overexposure | dark / saturated frame | wait and image again; stop after CAMERA_TIMEOUT_S |
+| box_rotated | box at the stop turned beyond 3 deg | wait until it lies square or at rest; stop after SETTLE_TIMEOUT_S |
+| calibration_drift | measured X of the box at the stop off the stop face | stop |
+| box_offset | box centre beyond the pick window across the belt | stop |
+| plc_following_error | measured axis off the plan beyond FOLLOWING_LIMIT (or the PLC's POSITION_MISMATCH); `following_error` on the simulator | stop |
+| plc_comm_loss | no reply from the PLC | stop (the PLC watchdog stops the axes) |
+| no_seal, vision_no_box, motion_fault, planning_error | as named | stop |
 """
 
 from __future__ import annotations
@@ -24,7 +39,7 @@ import numpy as np
 from hil.backend.base import Backend, BackendError, PhaseResult, TrackingSample
 from hil.config import Scenario
 from hil.errors import HilError, PlanningError, UnreachableError
-from hil.kinematics import load_geometry
+from hil.kinematics import JOINT_NAMES, load_geometry
 from hil.planning.grasp import PickPose
 from hil.planning.plan import MotionPlanner
 from hil.planning.poses import nominal_pick_xy_m
@@ -41,10 +56,38 @@ from hil.vision.rig import CameraRig
 # The photo-eye must see the box this long before the frame is taken: the box has come to rest
 # against the end stop (a real cell uses the same debounce).
 PHOTO_EYE_DEBOUNCE_S = 0.25
-# A detected box farther than this from the nominal pick point is not the box at the end stop.
+# A detected box farther than this from the nominal pick point is not where the cup can take it.
 PICK_GATE_M = 0.025
-# How long the arm waits at home for a box before the run ends with a missing-box fault.
+# A box at the end stop turned more than this may still be turning against the stop: it is imaged
+# again every CAMERA_RETRY_S and picked once it lies square, or once it has stopped turning (yaw
+# changed less than SETTLED_YAW_RAD between two images) within MAX_TURNED_YAW_RAD. The cell
+# stops when neither happens within SETTLE_TIMEOUT_S (a box stuck across the stop).
+MAX_PICK_YAW_RAD = math.radians(3.0)
+SETTLED_YAW_RAD = math.radians(0.5)
+MAX_TURNED_YAW_RAD = math.radians(20.0)
+SETTLE_TIMEOUT_S = 3.0
+# How far the measured X of a box at the end stop may be from where the stop puts it (plus half
+# the box size tolerance) before the calibration is taken to have drifted.
+STOP_X_TOL_M = 0.003
+# An arrival is overdue (the box is written off as missing) after this many feed periods, the
+# period being the longer of the feeder interval and the belt travel time.
+OVERDUE_PERIODS = 1.5
+# How long the arm waits at home (belt running) for a box at the stop to be imaged before it stops.
 BOX_TIMEOUT_S = 20.0
+# The belt counts as stopped below this fraction of its set speed (belt encoder), for this long.
+BELT_STOPPED_FRACTION = 0.5
+BELT_DEBOUNCE_S = 0.1
+# A jammed belt is waited for this long, then the cell stops.
+JAM_TIMEOUT_S = 20.0
+# A bad camera frame (black or saturated) is retaken every CAMERA_RETRY_S, for up to CAMERA_TIMEOUT_S.
+CAMERA_RETRY_S = 0.25
+CAMERA_TIMEOUT_S = 5.0
+# Frame health: a mean grey level below this is a dark frame; this fraction of clipped pixels a saturated one.
+DARK_MEAN_GREY = 12.0
+SATURATED_FRACTION = 0.5
+# Following limit between the planned and the measured position: z (m), j1..j3 (rad). The PLC's
+# counters are read once per poll, so its normal lag is up to a poll at full speed (~20 mrad).
+FOLLOWING_LIMIT = np.array([0.005, 0.06, 0.06, 0.06])
 # The arm counts as clear of the camera when every sampled point of it projects at least this far
 # outside the image (the links are 50 mm wide, ~30 px at the arm's height).
 ARM_CLEAR_MARGIN_PX = 40.0
@@ -60,10 +103,15 @@ class _Abort(HilError):
     """The run cannot go on; the fault has been recorded and the arm stopped."""
 
 
+class _BoxLost(HilError):
+    """The box in the cup was lost on the way; the arm has stopped."""
+
+
 @dataclass(frozen=True)
 class Sighting:
-    """One camera trigger's answer: the pick pose of the box at the end stop, and how far off it was."""
+    """One camera trigger's answer: the box (feed number), its pick pose, and how far off vision was."""
 
+    box: int
     pick: PickPose
     error_xy_m: tuple[float, float]
     time_s: float
@@ -85,9 +133,38 @@ class PhotoEye:
             self._on_since_s = None
 
     @property
+    def blocked_since_s(self) -> float | None:
+        """When the beam was blocked, while it is; None while it is clear."""
+        return self._on_since_s
+
+    @property
     def ready(self) -> bool:
         """A box has been at the end stop for the debounce time."""
         return self._on_since_s is not None and self._world.time_s - self._on_since_s >= self._debounce_s - 1e-9
+
+
+class BeltMonitor:
+    """The belt encoder: `stopped` once the belt has run below half its set speed for the debounce time."""
+
+    def __init__(self, world: World, debounce_s: float = BELT_DEBOUNCE_S):
+        self._world, self._debounce_s = world, debounce_s
+        self._slow_since_s: float | None = None
+
+    def update(self) -> None:
+        """Sample the encoder (call every control step)."""
+        conveyor = self._world.conveyor
+        if abs(conveyor.belt_velocity_m_s()) < BELT_STOPPED_FRACTION * conveyor.speed_m_s:
+            if self._slow_since_s is None:
+                self._slow_since_s = self._world.time_s
+        else:
+            self._slow_since_s = None
+
+    @property
+    def stopped_for_s(self) -> float:
+        """How long the belt has been stopped (0 while it runs)."""
+        if self._slow_since_s is None or self._world.time_s - self._slow_since_s < self._debounce_s - 1e-9:
+            return 0.0
+        return self._world.time_s - self._slow_since_s
 
 
 class CellRun:
@@ -104,17 +181,29 @@ class CellRun:
         recorder: Recorder | NullRecorder,
         blend: bool | None = None,
         on_progress: ProgressHook | None = None,
+        rig: CameraRig | None = None,
     ):
         self.scenario, self.world, self.backend, self.calibration = scenario, world, backend, calibration
         self.recorder = recorder
         self._rng = rng
-        self._rig = CameraRig(scenario.camera)
+        self._rig = rig or CameraRig(scenario.camera)
         self._geometry = load_geometry(scenario.robot.urdf)
         self._planner = MotionPlanner(scenario, blend=blend)
         self._eye = PhotoEye(world)
+        self._belt = BeltMonitor(world)
         self._on_progress = on_progress or (lambda placed, total, t: None)
         self._next: Sighting | None = None
+        self._expect = 1  # feed number of the next box to arrive
+        self._feed_clock_s = scenario.conveyor.feeder.first_at_s  # since when it is awaited
+        feeder = scenario.conveyor.feeder
+        self._overdue_s = OVERDUE_PERIODS * max(feeder.interval_s, feeder.spawn_distance_mm / scenario.conveyor.speed_mm_s)
         self._carrying = False
+        self._stop_cause: tuple[str, str] | None = None  # (kind, detail) of a fault that stopped the arm
+        self._box_lost = False
+        self._belt_reported = False
+        self._camera_trouble: tuple[str, float] | None = None  # (kind, since_s) of a bad-frame or turned-box episode
+        self._camera_retry_s = -math.inf
+        self._turned_yaw_rad: float | None = None  # yaw of the last image of a turned box at the stop
         self._last_scene_s = -math.inf
         self._phase: PhaseProfile | None = None
         self._sample_times: tuple[list[float], list[float]] = ([], [])
@@ -127,7 +216,7 @@ class CellRun:
     # ------------------------------------------------------------ the run
 
     def run(self) -> RunReport:
-        """Place every box (or stop at the first fault), then settle and judge the stack."""
+        """Place every box (recovering from what can be recovered, stopping otherwise), then judge the stack."""
         wall_start = time.perf_counter()
         self._record_static_scene()
         try:
@@ -142,26 +231,44 @@ class CellRun:
         return self.report
 
     def _place_all(self) -> None:
-        total = self.scenario.boxes.count
         state = self._planner.home_state()
-        self._next = self._wait_for_box(box=1)
-        for box in range(1, total + 1):
-            pick, self._next = self._next, None
-            plan = self._plan(lambda: self._planner.plan_box(box, state, pick.pick), box)
-            for phase in plan.phases[:-1]:
-                self._run_phase(phase)
-            self._on_progress(box, total, self.world.time_s)
-            state = self._return(box, plan.phases[-2].end, last=box == total)
+        self._next = self._wait_for_box()
+        while self._next is not None:
+            sighting, self._next = self._next, None
+            state = self._handle_box(sighting, state)
 
-    def _return(self, box: int, start: AxisState, *, last: bool) -> AxisState:
+    def _handle_box(self, sighting: Sighting, state: AxisState) -> AxisState:
+        """Pick, carry and place one box into the next free pallet cell; a box lost on the way sends the arm home."""
+        slot = len(self._placements) + 1
+        plan = self._plan(lambda: self._planner.plan_box(slot, state, sighting.pick), sighting.box)
+        try:
+            for phase in plan.phases[:-1]:
+                self._run_phase(phase, sighting.box)
+        except _BoxLost:
+            return self._rehome(slot, sighting.box)
+        self._on_progress(len(self._placements), self.scenario.boxes.count, self.world.time_s)
+        return self._return(slot, sighting.box, plan.phases[-2].end)
+
+    def _return(self, slot: int, box: int, start: AxisState) -> AxisState:
         """The return from the place: above the next box when it is already imaged, else home."""
-        if not last and self._next is None:
-            self._try_sighting(box + 1)
-        target = None if last or self._next is None else self._next.pick
-        phase = self._plan(lambda: self._planner.plan_return(box, start, target), box)
-        self._run_phase(phase)
-        if not last and self._next is None:
-            self._next = self._wait_for_box(box=box + 1)
+        more = self._expect <= self.scenario.boxes.count
+        if more and self._next is None:
+            self._try_sighting()
+        target = None if self._next is None else self._next.pick
+        phase = self._plan(lambda: self._planner.plan_return(slot, start, target), box)
+        self._run_phase(phase, box)
+        if more and self._next is None:
+            self._next = self._wait_for_box()
+        return phase.end
+
+    def _rehome(self, slot: int, box: int) -> AxisState:
+        """After a lost box: valve off, back home from where the arm stopped, then wait for the next box."""
+        self.backend.set_vacuum(False)
+        here = AxisState.at_rest(self.backend.joint_state().q)
+        phase = self._plan(lambda: self._planner.plan_return(slot, here, None), box)
+        self._run_phase(phase, box)
+        if self._next is None:
+            self._next = self._wait_for_box()
         return phase.end
 
     def _plan(self, make, box: int):
@@ -172,32 +279,39 @@ class CellRun:
 
     # ------------------------------------------------------------ phases and their signals
 
-    def _run_phase(self, phase: PhaseProfile) -> PhaseResult:
-        self._phase = phase
+    def _run_phase(self, phase: PhaseProfile, box: int) -> PhaseResult:
+        self._phase, self._box = phase, box
         cell = self._planner.cells[phase.box - 1]
-        self.recorder.phase(self.world.time_s, phase.name, box=phase.box, detail=f"cell {cell.index}")
+        self.recorder.phase(self.world.time_s, phase.name, box=box, detail=f"cell {cell.index}")
         if phase.name == "grasp":
             self.backend.set_vacuum(True)
         elif phase.name == "release":
-            self._release(phase.box, cell)
+            self._release(cell)
         self._sample_times = ([], [])
+        self._stop_cause, self._box_lost = None, False
         try:
             result = self.backend.execute(phase, on_sample=self._on_sample)
         except BackendError as exc:
-            self._abort(phase.box, "backend_lost", str(exc), stop=False)
+            self._abort(box, "plc_comm_loss", f"{exc}; the PLC watchdog stops the axes, re-home before restarting",
+                        stop=False)
         finally:
             self._record_joint_series(phase)
+        if self._box_lost:
+            raise _BoxLost()
+        if self._stop_cause is not None:
+            self._abort(box, *self._stop_cause)
         if not result.completed:
-            self._abort(phase.box, "motion_fault", f"{phase.name}: {result.fault}")
+            kind = self._following_kind if "POSITION_MISMATCH" in (result.fault or "") else "motion_fault"
+            self._abort(box, kind, f"{phase.name}: {result.fault}")
         if phase.name == "grasp":
-            self._check_grasp(phase.box)
+            self._check_grasp(box)
         elif phase.name == "release":
             self._carrying = False
         return result
 
     def _on_sample(self, sample: TrackingSample) -> None:
-        """Every control sample: signals, the recording, the vacuum watch and the next camera trigger."""
-        self._eye.update()
+        """Every control sample: signals, the recording, the vacuum and following watch, the next camera trigger."""
+        self._update_signals()
         t_s = self.world.time_s
         self.report.control_samples += 1
         self._sample_times[0].append(t_s)
@@ -206,12 +320,46 @@ class CellRun:
         self.recorder.suction(t_s, valve_open=self.world.suction.valve_on, switch_made=switch_made)
         if t_s - self._last_scene_s >= SCENE_DT_S:
             self._record_boxes(t_s)
+        if self._stop_cause is None and not self._box_lost:
+            self._watch(sample, switch_made)
+        if self._next is None and self._phase.name in ("descend_place", "release", "lift_place"):
+            self._try_sighting()
+
+    @property
+    def _following_kind(self) -> str:
+        return "plc_following_error" if self.scenario.backend.kind == "plc" else "following_error"
+
+    def _watch(self, sample: TrackingSample, switch_made: bool) -> None:
+        """Stop the arm when the carried box is lost or an axis does not follow the plan."""
+        excess = np.abs(np.asarray(sample.q_measured) - np.asarray(sample.q_planned)) / FOLLOWING_LIMIT
         if self._carrying and not switch_made:
             self._carrying = False
             self.backend.stop()
-            self._fault(self._phase.box, "vacuum_lost", f"vacuum switch dropped during {self._phase.name}")
-        if self._next is None and self._phase.name in ("descend_place", "release", "lift_place"):
-            self._try_sighting(self._phase.box + 1)
+            self._fault(self._box, "suction_leak", f"vacuum switch dropped during {self._phase.name}; box written "
+                        "off, arm sent home, the next box fills the same cell", recovery="re-home")
+            self._box_lost = True
+        elif excess.max() > 1.0:
+            axis = int(np.argmax(excess))
+            unit = "mm" if axis == 0 else "mrad"
+            error = abs(sample.q_measured[axis] - sample.q_planned[axis]) * 1e3
+            self.backend.stop()
+            self._stop_cause = (self._following_kind, f"{self._phase.name}: {JOINT_NAMES[axis]} is {error:.1f} {unit} "
+                                f"off the plan (limit {FOLLOWING_LIMIT[axis] * 1e3:.0f} {unit})")
+
+    def _update_signals(self) -> None:
+        """Sample the photo-eye and the belt encoder; a belt that stops is reported once per stop."""
+        self._eye.update()
+        self._belt.update()
+        if self._eye.blocked_since_s is not None:
+            self._feed_clock_s = max(self._feed_clock_s, self._eye.blocked_since_s)
+        if self._belt.stopped_for_s > 0.0:
+            self._feed_clock_s = self.world.time_s  # a stopped belt delays every arrival
+            if not self._belt_reported:
+                self._belt_reported = True
+                self._fault(self._expect, "conveyor_jam", "belt encoder: the belt stopped; waiting for it to run",
+                            recovery="wait")
+        else:
+            self._belt_reported = False
 
     def _check_grasp(self, box: int) -> None:
         if not self.backend.vacuum_switch():
@@ -219,7 +367,7 @@ class CellRun:
             self._abort(box, "no_seal", "vacuum switch not made after the grasp dwell")
         self._carrying = True
 
-    def _release(self, box: int, cell) -> None:
+    def _release(self, cell) -> None:
         held = self.world.suction.held_box  # ground truth: which body lands in this cell
         self.backend.set_vacuum(False)
         self._carrying = False
@@ -228,46 +376,125 @@ class CellRun:
         self._release_times_s.append(self.world.time_s)
         self.report.boxes_placed = len(self._placements)
 
-    # ------------------------------------------------------------ camera
+    # ------------------------------------------------------------ arrivals and the camera
 
-    def _wait_for_box(self, box: int) -> Sighting:
-        """Hold still until the next box is imaged (the arm must be clear of the camera)."""
-        deadline_s = self.world.time_s + BOX_TIMEOUT_S
-        step_s = self.scenario.physics.dt_s
-        while self.world.time_s < deadline_s:
-            self._eye.update()
-            sighting = self._try_sighting(box)
+    def _wait_for_box(self) -> Sighting | None:
+        """Hold still until the next box is imaged; overdue arrivals are written off. None: no boxes left."""
+        while self._expect <= self.scenario.boxes.count:
+            sighting = self._await_arrival()
             if sighting is not None:
                 return sighting
-            self.backend.wait(step_s)
-        self._abort(box, "missing_box", f"no box at the end stop within {BOX_TIMEOUT_S:.0f} s")
+        return None
 
-    def _try_sighting(self, box: int) -> Sighting | None:
+    def _await_arrival(self) -> Sighting | None:
+        """The next box's sighting, or None once it is overdue (reported as missing and skipped)."""
+        deadline_s = self.world.time_s + BOX_TIMEOUT_S
+        step_s = self.scenario.physics.dt_s
+        while True:
+            self._update_signals()
+            sighting = self._try_sighting()
+            if sighting is not None:
+                return sighting
+            if self._belt.stopped_for_s > JAM_TIMEOUT_S:
+                self._abort(self._expect, "conveyor_jam", f"belt stopped for {JAM_TIMEOUT_S:.0f} s")
+            if self._belt.stopped_for_s > 0.0:
+                deadline_s = self.world.time_s + BOX_TIMEOUT_S  # the box timeout runs only while the belt does
+            if self._eye.blocked_since_s is None and self.world.time_s - self._feed_clock_s > self._overdue_s:
+                self._fault(self._expect, "missing_box", f"no box at the end stop {self._overdue_s:.1f} s after the "
+                            "last arrival; written off, waiting for the next one", recovery="skip")
+                self._expect += 1
+                self._feed_clock_s = self.world.time_s
+                return None
+            if self.world.time_s >= deadline_s:
+                self._abort(self._expect, "missing_box", f"the box at the end stop was not imaged within "
+                            f"{BOX_TIMEOUT_S:.0f} s")
+            self.backend.wait(step_s)
+
+    def _try_sighting(self) -> Sighting | None:
         """Image the box at the end stop when it is there and the arm is out of view; None otherwise."""
-        if box > self.scenario.boxes.count or not self._eye.ready or not self._arm_clear_of_camera():
+        box, t_s = self._expect, self.world.time_s
+        if (box > self.scenario.boxes.count or not self._eye.ready or t_s < self._camera_retry_s
+                or not self._arm_clear_of_camera()):
             return None
-        t_s = self.world.time_s
         image = self._rig.capture(self.world.client, self._rng)
+        if not self._frame_usable(box, image):
+            return None
         blobs = [b for b in detect(image, self.scenario.vision) if b.accepted]
         self._record_frame(t_s, image, blobs)
-        found = self._pick_blob(blobs)
+        found = self._nearest_box(blobs)
         if found is None:
-            self._abort(box, "vision_no_box", f"photo-eye on but no box within {PICK_GATE_M * 1e3:.0f} mm of the pick point")
+            self._abort(box, "vision_no_box", "photo-eye on but no box in the image")
         x_m, y_m, yaw_rad = found
+        if not self._pickable(box, x_m, y_m, yaw_rad):
+            self._camera_retry_s = t_s + CAMERA_RETRY_S
+            return None
         true_xy = self._true_xy_near(x_m, y_m)
         error = (x_m - true_xy[0], y_m - true_xy[1])
         self.report.vision_errors_m.append(error)
         self.recorder.vision_estimate(t_s, [[x_m, y_m, self._box_top_z_m()]], [[*true_xy, self._box_top_z_m()]],
                                       labels=[f"box {box}"])
-        self._next = Sighting(PickPose(x_m, y_m, yaw_rad), error, t_s)
+        self._expect += 1
+        self._next = Sighting(box, PickPose(x_m, y_m, yaw_rad), error, t_s)
         return self._next
 
-    def _pick_blob(self, blobs: list[Blob]) -> tuple[float, float, float] | None:
+    def _frame_usable(self, box: int, image: np.ndarray) -> bool:
+        """False for a black or saturated frame: reported once, retaken later, a stop when it lasts."""
+        kind = frame_problem(image)
+        if kind is None:
+            return True
+        self._record_frame(self.world.time_s, image, [])
+        self._retry_later(box, kind, f"mean grey {float(image.mean()):.0f}", CAMERA_TIMEOUT_S)
+        return False
+
+    def _lies_square(self, box: int, yaw_rad: float) -> bool:
+        """False while the box at the stop is turning or stuck across it: reported once, imaged again, a stop
+        when it lasts."""
+        previous, self._turned_yaw_rad = self._turned_yaw_rad, yaw_rad
+        at_rest = previous is not None and abs(yaw_rad - previous) <= SETTLED_YAW_RAD
+        if abs(yaw_rad) <= MAX_PICK_YAW_RAD or (at_rest and abs(yaw_rad) <= MAX_TURNED_YAW_RAD):
+            self._camera_trouble = self._turned_yaw_rad = None
+            return True
+        self._retry_later(box, "box_rotated", f"box turned {math.degrees(yaw_rad):+.1f} deg at the end stop (limit "
+                          f"{math.degrees(MAX_PICK_YAW_RAD):.0f} deg)", SETTLE_TIMEOUT_S)
+        return False
+
+    def _retry_later(self, box: int, kind: str, detail: str, timeout_s: float) -> None:
+        """One episode of an unusable sighting: the first is reported, the camera retriggered, a stop once it lasts."""
+        t_s = self.world.time_s
+        if self._camera_trouble is None or self._camera_trouble[0] != kind:
+            self._camera_trouble = (kind, t_s)
+            self._fault(box, kind, f"{detail}; imaging again every {CAMERA_RETRY_S:g} s", recovery="wait")
+        elif t_s - self._camera_trouble[1] > timeout_s:
+            self._abort(box, kind, f"{detail}, still after {timeout_s:.0f} s; clear the belt or the camera")
+        self._camera_retry_s = t_s + CAMERA_RETRY_S
+
+    def _pickable(self, box: int, x_m: float, y_m: float, yaw_rad: float) -> bool:
+        """True when the box lies where the cup can take it: square against the stop, on the pick point.
+        False to image it again (short of the stop on a stopped belt, or still turning); a stop otherwise."""
+        config = self.scenario
+        length_m, width_m = (float(mm_to_m(s)) for s in config.boxes.size_mm[:2])
+        pick_x, pick_y = nominal_pick_xy_m(config)
+        # A box resting against the stop has its centre half its extent along X beyond the stop face.
+        stop_x = pick_x - length_m / 2.0
+        off_stop_m = x_m - stop_x - 0.5 * (length_m * abs(math.cos(yaw_rad)) + width_m * abs(math.sin(yaw_rad)))
+        tolerance_m = STOP_X_TOL_M + float(mm_to_m(config.boxes.size_tolerance_mm)) / 2.0
+        if off_stop_m > tolerance_m and self._belt.stopped_for_s > 0.0:
+            return False  # the belt stopped before the box reached the stop; it is not there yet
+        if not self._lies_square(box, yaw_rad):
+            return False
+        if abs(off_stop_m) > tolerance_m:
+            self._abort(box, "calibration_drift", f"vision puts the box at the end stop {off_stop_m * 1e3:+.1f} mm "
+                        f"off the stop along X (tolerance {tolerance_m * 1e3:.1f} mm); recalibrate the camera")
+        if abs(y_m - pick_y) > PICK_GATE_M:
+            self._abort(box, "box_offset", f"box {(y_m - pick_y) * 1e3:+.1f} mm across the belt from the pick point "
+                        f"(limit {PICK_GATE_M * 1e3:.0f} mm); clear the belt")
+        return True
+
+    def _nearest_box(self, blobs: list[Blob]) -> tuple[float, float, float] | None:
         pick_x, pick_y = nominal_pick_xy_m(self.scenario)
         size = self.scenario.boxes.size_mm[:2]
         poses = [box_pose_in_world(self.calibration, b, size_xy_mm=size) for b in blobs]
-        near = [p for p in poses if math.hypot(p[0] - pick_x, p[1] - pick_y) <= PICK_GATE_M]
-        return min(near, key=lambda p: math.hypot(p[0] - pick_x, p[1] - pick_y), default=None)
+        return min(poses, key=lambda p: math.hypot(p[0] - pick_x, p[1] - pick_y), default=None)
 
     def _true_xy_near(self, x_m: float, y_m: float) -> tuple[float, float]:
         states = [s for s in self.world.box_states() if not s.held]
@@ -287,21 +514,19 @@ class CellRun:
 
     # ------------------------------------------------------------ faults, verdict
 
-    def _fault(self, box: int | None, kind: str, detail: str) -> None:
-        fault = Fault(time_s=self.world.time_s, box=box, kind=kind, detail=detail)
+    def _fault(self, box: int | None, kind: str, detail: str, *, recovery: str = "") -> None:
+        fault = Fault(time_s=self.world.time_s, box=box, kind=kind, detail=detail, recovery=recovery)
         self.report.faults.append(fault)
-        self.recorder.fault(fault.time_s, kind, detail, box=box)
+        self.recorder.fault(fault.time_s, kind, f"{detail} [{recovery}]" if recovery else detail, box=box)
 
     def _abort(self, box: int | None, kind: str, detail: str, *, stop: bool = True):
-        self._fault(box, kind, detail)
+        self._fault(box, kind, detail, recovery="stop")
         if stop:
             self.backend.stop()
         raise _Abort(detail)
 
     def _judge_stack(self) -> None:
         report = self.report
-        if report.faults and any(f.kind == "vacuum_lost" for f in report.faults):
-            pass  # a dropped box lies where it fell; the stack is still judged for what was placed
         self._cycle_times()
         if not self._placements:
             report.stack_valid = False
@@ -373,6 +598,15 @@ class CellRun:
             outlines_px=[blob_corners_px(b) for b in blobs],
             labels=[b.colour or "?" for b in blobs],
         )
+
+
+def frame_problem(image: np.ndarray) -> str | None:
+    """"camera_blackout" for a dark frame, "camera_overexposure" for a saturated one, None for a usable one."""
+    if float(image.mean()) < DARK_MEAN_GREY:
+        return "camera_blackout"
+    if float((image.min(axis=2) >= 250).mean()) > SATURATED_FRACTION:
+        return "camera_overexposure"
+    return None
 
 
 def arm_points_m(geometry, q) -> np.ndarray:

@@ -314,6 +314,9 @@ class PhysicsConfig(Section):
     gravity_m_s2: float = Field(-9.81, ge=-100.0, le=0.0)
     drive_position_gain: float = Field(1.0, gt=0.0, le=1.0, description="joint drive positionGain (1 = reach the target in one step)")
     drive_velocity_gain: float = Field(1.0, gt=0.0, le=1.0, description="joint drive velocityGain on the target velocity")
+    rest_sleep_s: float = Field(0.3, ge=0.0, le=10.0, description="a box off the belt still this long is put to sleep (0: Bullet's own 2 s only)")
+    rest_speed_mm_s: float = Field(1.0, gt=0.0, le=100.0, description="a box slower than this counts as still")
+    rest_spin_deg_s: float = Field(1.0, gt=0.0, le=100.0, description="a box turning slower than this counts as still")
 
 
 class StackConfig(Section):
@@ -344,20 +347,59 @@ FaultKind = Literal[
 ]
 
 
+FEEDER_FAULTS = ("missing_box", "box_rotated", "box_offset")
+TIMED_FAULTS = ("suction_leak", "conveyor_jam", "camera_blackout", "camera_overexposure", "calibration_drift")
+# kind: (unit, default, lowest, highest) of `magnitude`; the other kinds have no size.
+FAULT_MAGNITUDES: dict[str, tuple[str, float, float, float]] = {
+    "suction_leak": ("mm carried from the pick before the vacuum fails", 150.0, 0.0, 1000.0),
+    "box_rotated": ("deg of extra yaw on the belt", 30.0, -90.0, 90.0),
+    "box_offset": ("mm of extra lateral offset on the belt (+Y)", 40.0, -60.0, 60.0),
+    "camera_overexposure": ("x exposure gain", 8.0, 1.0, 100.0),
+    "calibration_drift": ("px image shift along u", 20.0, -200.0, 200.0),
+    "plc_following_error": ("pulses dropped on j1", 1000.0, -100000.0, 100000.0),
+}
+
+
 class FaultConfig(Section):
-    """One injected fault, triggered at a box index (1-based) or a simulated time."""
+    """One fault injected into the plant, triggered at a box number (1-based, feed order) or a simulated time.
+
+    Feeder faults (missing_box, box_rotated, box_offset) need `box`. `duration_s` (omitted: to the
+    end of the run; for suction_leak a momentary loss) applies to TIMED_FAULTS. `magnitude` is in
+    the kind's unit and has a default (`FAULT_MAGNITUDES`); the other kinds have no size.
+    """
 
     kind: FaultKind
-    box: int | None = Field(None, ge=1)
-    at_s: NonNegativeFloat | None = None
-    duration_s: PositiveFloat | None = None
-    magnitude: float | None = Field(None, description="fault-specific size (mm, deg, px, pulses)")
+    box: int | None = Field(None, ge=1, description="trigger: box number in feed order")
+    at_s: NonNegativeFloat | None = Field(None, description="trigger: simulated time")
+    duration_s: PositiveFloat | None = Field(None, le=3600.0, description="how long the fault lasts")
+    magnitude: float | None = Field(None, description="size in the kind's unit (FAULT_MAGNITUDES)")
 
     @model_validator(mode="after")
     def _one_trigger(self):
         if (self.box is None) == (self.at_s is None):
             raise ValueError("give exactly one trigger: box or at_s")
         return self
+
+    @model_validator(mode="after")
+    def _fits_kind(self):
+        if self.kind in FEEDER_FAULTS and self.box is None:
+            raise ValueError(f"{self.kind} changes a box on the feeder: give box, not at_s")
+        if self.duration_s is not None and self.kind not in TIMED_FAULTS:
+            raise ValueError(f"duration_s does not apply to {self.kind}")
+        if self.magnitude is not None:
+            if self.kind not in FAULT_MAGNITUDES:
+                raise ValueError(f"magnitude does not apply to {self.kind}")
+            unit, _, low, high = FAULT_MAGNITUDES[self.kind]
+            if not low <= self.magnitude <= high:
+                raise ValueError(f"magnitude for {self.kind} must be within {low:g}..{high:g} ({unit})")
+        return self
+
+    @property
+    def size(self) -> float:
+        """The magnitude, or the kind's default (0 for kinds without a size)."""
+        if self.magnitude is not None:
+            return self.magnitude
+        return FAULT_MAGNITUDES[self.kind][1] if self.kind in FAULT_MAGNITUDES else 0.0
 
 
 class BackendConfig(Section):

@@ -9,16 +9,19 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Fault:
-    """A fault the cell detected from its own signals, and what it did about it."""
+    """A fault the cell detected from its own signals, and what it did about it (`recovery`:
+    "re-home", "skip", "wait" or "stop"; "" for a verdict finding)."""
 
     time_s: float
     box: int | None
     kind: str
     detail: str
+    recovery: str = ""
 
     def to_json(self) -> dict:
         """The documented `faults[]` entry."""
-        return {"time_s": round(self.time_s, 4), "box": self.box, "kind": self.kind, "detail": self.detail}
+        return {"time_s": round(self.time_s, 4), "box": self.box, "kind": self.kind, "detail": self.detail,
+                "recovery": self.recovery}
 
 
 def error_stats_mm(errors_m) -> dict[str, float | None]:

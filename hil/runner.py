@@ -15,9 +15,11 @@ import numpy as np
 
 from hil.cell import CellRun, ProgressHook
 from hil.config import Scenario
+from hil.faults import FaultInjector
 from hil.recording import default_recording_path, open_recorder, sigterm_raises
 from hil.report import RunReport
 from hil.vision.evaluate import scenario_calibration
+from hil.vision.rig import CameraRig
 
 
 class _TrafficLog:
@@ -49,8 +51,9 @@ def open_backend(scenario: Scenario, rng: np.random.Generator, recorder, *, gui:
 
 
 def dry_run(scenario: Scenario) -> RunReport:
-    """The same scenario on the simulator, unrecorded: what must succeed before a PLC gets its first write."""
-    return execute_run(scenario.with_updates({"backend.kind": "sim"}), record=None)
+    """The same scenario on the simulator without its injected faults, unrecorded: what must succeed before a
+    PLC gets its first write."""
+    return execute_run(scenario.with_updates({"backend.kind": "sim", "faults": []}), record=None)
 
 
 def execute_run(
@@ -73,8 +76,10 @@ def execute_run(
         backend = open_backend(scenario, world_rng, recorder, gui=gui, allow_hardware=allow_hardware)
         stack.callback(backend.close)
         stack.callback(_stop_quietly, backend)  # runs before close: never leave an axis moving
+        rig = CameraRig(scenario.camera)
+        FaultInjector.attach(scenario, backend, rig)
         cell = CellRun(scenario, backend.world, backend, calibration, camera_rng, recorder=recorder, blend=blend,
-                       on_progress=on_progress)
+                       on_progress=on_progress, rig=rig)
         report = cell.run()
         report.wall_time_s = time.perf_counter() - wall_start
         report.recording = None if path is None else str(path)

@@ -138,7 +138,7 @@ def test_aggregate_without_placed_boxes_has_null_statistics(smoke):
 
 def test_failure_kind_is_the_last_fault():
     report = RunReport(scenario="s", seed=1, backend="sim", boxes_requested=3, boxes_placed=1)
-    report.faults += [Fault(1.0, 1, "vacuum_lost", "a"), Fault(2.0, 2, "no_seal", "b")]
+    report.faults += [Fault(1.0, 1, "suction_leak", "a"), Fault(2.0, 2, "no_seal", "b")]
     assert failure_of(report) == ("no_seal", "b")
 
 

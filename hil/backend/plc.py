@@ -83,6 +83,11 @@ class PlcBackend:
     # ------------------------------------------------------------ the Backend protocol
 
     @property
+    def emulator(self) -> EmulatorThread | None:
+        """The embedded emulator, when the backend started one (no URL given)."""
+        return self._emulator
+
+    @property
     def time_s(self) -> float:
         """Wall-clock time since the backend was opened."""
         return self._clock() - self._t0_s

@@ -201,6 +201,11 @@ class MailboxMachine:
         k = self._segment
         return self._position + _emitted(self._run.counts[k], self._run.frequencies_hz[k], elapsed)
 
+    def drop_pulses(self, axis: int, count: int) -> None:
+        """Lose `count` pulses on `axis` (a pulse output fault): the counter no longer matches the commands."""
+        self._position[axis] -= count
+        self._mirror()
+
     @property
     def state(self) -> AxisState:
         """The axes' state (all four move in lockstep)."""

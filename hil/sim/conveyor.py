@@ -11,7 +11,7 @@ sees a still belt.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pybullet as p
@@ -103,6 +103,9 @@ class Conveyor:
             body, 0, lateralFriction=friction, frictionAnchor=1,
             activationState=p.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=cid,
         )
+        # A link without a visual is drawn from its collision box in white, coplanar with the slab
+        # top; give it the slab's colour so the camera sees one dark belt.
+        p.changeVisualShape(body, 0, rgbaColor=_BELT_RGBA, physicsClientId=cid)
         return body
 
     def _drive(self) -> None:
@@ -139,6 +142,12 @@ class Conveyor:
         )[0]
         return hit[0] not in (-1, self.body_id)
 
+    def over_belt(self, position_m) -> bool:
+        """True when a point is above the belt surface and within its footprint (end stop included)."""
+        x, y, z = position_m
+        return (self.end_x_m - _STOP_THICKNESS_M <= x <= self.end_x_m + self.length_m
+                and abs(y - self.pick_xy_m[1]) <= self.width_m / 2.0 and z >= self.top_z_m)
+
     def bodies_on_belt(self, centre_xy_m: tuple[float, float], half_xy_m: tuple[float, float], height_m: float) -> set[int]:
         """Bodies whose bounding boxes reach into a zone on the belt, up to `height_m` above it."""
         (x, y), (hx, hy) = centre_xy_m, half_xy_m
@@ -161,6 +170,14 @@ class Conveyor:
         z = self.top_z_m + height_m / 2.0 + _DROP_M
         orientation = p.getQuaternionFromEuler((0.0, 0.0, yaw_rad), physicsClientId=self._client.id)
         return Pose((x, self.pick_xy_m[1] + offset_y_m, z), tuple(orientation))
+
+
+def belt_footprint_xy_m(scenario: Scenario) -> tuple[float, float, float, float]:
+    """The belt slab's footprint (x_min, x_max, y_min, y_max): from the end-stop face upstream."""
+    config = scenario.conveyor
+    end_x_m = float(mm_to_m(config.pick_x_mm - scenario.boxes.size_mm[0] / 2.0))
+    half_width_m, pick_y_m = float(mm_to_m(config.width_mm)) / 2.0, float(mm_to_m(config.pick_y_mm))
+    return end_x_m, end_x_m + float(mm_to_m(config.length_mm)), pick_y_m - half_width_m, pick_y_m + half_width_m
 
 
 @dataclass(frozen=True)
@@ -231,17 +248,33 @@ class Feeder:
         self._boxes = boxes
         self._events = events
         self._max_on_belt = max_on_belt
+        self._missing: set[int] = set()
 
     @property
     def pending(self) -> int:
         """Boxes not yet put on the belt."""
         return len(self._plan) - self._next
 
+    def alter(self, number: int, *, extra_yaw_rad: float = 0.0, extra_offset_y_m: float = 0.0) -> None:
+        """Make feed item `number` arrive turned and/or shifted across the belt (before it is spawned)."""
+        plan = list(self._plan)
+        item = plan[number - 1]
+        plan[number - 1] = replace(item, yaw_rad=item.yaw_rad + extra_yaw_rad, offset_y_m=item.offset_y_m + extra_offset_y_m)
+        self._plan = tuple(plan)
+
+    def drop(self, number: int) -> None:
+        """Feed item `number` never comes (a gap in the flow); the items after it keep their times."""
+        self._missing.add(number)
+
     def update(self, time_s: float) -> None:
         """Spawn the next box when it is due and its spot on the belt is free."""
         if self._next >= len(self._plan) or time_s < self._plan[self._next].due_s:
             return
         item = self._plan[self._next]
+        if item.number in self._missing:
+            self._next += 1
+            self._events.emit("box_missing", f"feed item {item.number} never comes", box=item.number)
+            return
         pose = self._conveyor.spawn_pose(item.offset_y_m, item.yaw_rad, item.size_m[2])
         reason = self._blocked(item, pose)
         if reason:

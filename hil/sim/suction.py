@@ -149,6 +149,7 @@ class SuctionCup:
         self._release_at_s: float | None = None
         self._broken = False
         self._over_steps = 0
+        self.leaking = False
 
     @property
     def held_box(self) -> Box | None:
@@ -183,8 +184,16 @@ class SuctionCup:
                 self._events.emit("released", f"box {box.number} released", box=box.number)
             else:
                 self._check_load()
-        elif self.valve_on and not self._broken:
+        elif self.valve_on and not self._broken and not self.leaking:
             self._try_seal()
+
+    def vent(self) -> None:
+        """Lose the vacuum at once (a leak): a held box drops as from a broken grip."""
+        if self._held is None:
+            return
+        box = self._detach()
+        self._broken = True
+        self._events.emit("vacuum_leak", f"box {box.number} lost: the vacuum leaked away", box=box.number)
 
     def _box_pose(self, box: Box) -> Pose:
         position, orientation = p.getBasePositionAndOrientation(box.body_id, physicsClientId=self._client.id)

@@ -3,13 +3,14 @@
 One `World` owns one pybullet client (DIRECT unless `gui=True`), steps it at the scenario's fixed
 dt and keeps the simulated time. The world frame is the robot frame: floor at z = 0, robot base at
 the origin. Resting boxes are allowed to sleep (pybullet deactivation): a settled stack then costs
-almost nothing per step, which is what lets a full run go many times faster than real time.
+almost nothing per step, which is what lets a full run go many times faster than real time
+(`hil.sim.resting` puts a box that has come to rest to sleep sooner than Bullet's fixed 2 s).
 Results are deterministic for a given scenario and seed.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 
 import numpy as np
 import pybullet as p
@@ -18,9 +19,10 @@ from hil.config import Scenario
 from hil.sim.bodies import Client, create_box
 from hil.sim.boxes import Box, BoxState
 from hil.sim.collisions import CollisionMonitor
-from hil.sim.conveyor import Conveyor, FeedItem, Feeder, check_feeder_fits, plan_feed
+from hil.sim.conveyor import Conveyor, FeedItem, Feeder, belt_footprint_xy_m, check_feeder_fits, plan_feed
 from hil.sim.events import Event, EventLog
 from hil.sim.pose import Pose
+from hil.sim.resting import RestingBoxes
 from hil.sim.robot import Robot
 from hil.sim.suction import SuctionCup
 from hil.units import deg_to_rad, mm_to_m
@@ -44,6 +46,8 @@ class World:
         self._log = EventLog(lambda: self.time_s)
         self._boxes: dict[int, Box] = {}
         self._boxes_made = 0
+        self._sleep_disabled: set[int] = set()
+        self._step_hooks: list[Callable[[], None]] = []
         self.client = Client.connect(gui=gui)
         try:
             self._setup_physics()
@@ -53,6 +57,7 @@ class World:
             self.conveyor = Conveyor(self.client, scenario, self._log)
             self.suction = SuctionCup(self.client, self.robot, self._boxes, scenario.suction, self._log, lambda: self.time_s)
             self.collisions = CollisionMonitor(self.client, self.robot, self.suction, self._boxes, self._log, self.name_of)
+            self.resting = RestingBoxes(self.client, self._boxes, scenario.physics, left_alone=self._keep_awake)
             self.feeder = self._build_feeder(rng) if feeder else None
             if gui:
                 p.resetDebugVisualizerCamera(1.3, 135.0, -35.0, (0.4, 0.05, 0.1), physicsClientId=self.client.id)
@@ -73,13 +78,32 @@ class World:
     def _build_floor(self) -> int:
         cid = self.client.id
         plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid)
-        visual = p.createVisualShape(
-            p.GEOM_BOX, halfExtents=(_FLOOR_HALF_M, _FLOOR_HALF_M, 0.001), visualFramePosition=(0, 0, -0.001),
-            rgbaColor=_FLOOR_RGBA, physicsClientId=cid,
+        tiles = self._floor_tiles()
+        visual = p.createVisualShapeArray(
+            shapeTypes=[p.GEOM_BOX] * len(tiles),
+            halfExtents=[(hx, hy, 0.001) for (_, _), (hx, hy) in tiles],
+            visualFramePositions=[(x, y, -0.001) for (x, y), _ in tiles],
+            rgbaColors=[_FLOOR_RGBA] * len(tiles),
+            physicsClientId=cid,
         )
         floor = p.createMultiBody(0.0, plane, visual, physicsClientId=cid)
         p.changeDynamics(floor, -1, lateralFriction=_SUPPORT_FRICTION, physicsClientId=cid)
         return floor
+
+    def _floor_tiles(self) -> list[tuple[tuple[float, float], tuple[float, float]]]:
+        """The floor's visual as (centre, half size) rectangles: the whole square, or the square less
+        the belt's footprint when the camera is above that footprint. The camera then cannot see the
+        floor under the belt, and TinyRenderer's cost grows with every pixel each face covers."""
+        h = _FLOOR_HALF_M
+        x0, x1, y0, y1 = belt_footprint_xy_m(self.scenario)
+        cam_x, cam_y, cam_z = (float(v) for v in mm_to_m(np.asarray(self.scenario.camera.position_mm)))
+        top_z_m = float(mm_to_m(self.scenario.conveyor.top_z_mm))
+        if not (x0 < cam_x < x1 and y0 < cam_y < y1 and cam_z > top_z_m):
+            return [((0.0, 0.0), (h, h))]
+        x0, x1, y0, y1 = max(x0, -h), min(x1, h), max(y0, -h), min(y1, h)
+        rectangles = [(-h, x0, -h, h), (x1, h, -h, h), (x0, x1, -h, y0), (x0, x1, y1, h)]
+        return [(((a + b) / 2.0, (c + d) / 2.0), ((b - a) / 2.0, (d - c) / 2.0))
+                for a, b, c, d in rectangles if b > a and d > c]
 
     def _build_pallet(self) -> int:
         pallet = self.scenario.pallet
@@ -136,7 +160,7 @@ class World:
         return self._steps
 
     def step(self, n: int = 1) -> None:
-        """Advance physics by `n` fixed steps; conveyor, feeder, cup and collision checks run after each."""
+        """Advance physics by `n` fixed steps; conveyor, feeder, cup, collision checks and resting boxes run after each."""
         cid = self.client.id
         for _ in range(n):
             p.stepSimulation(physicsClientId=cid)
@@ -146,6 +170,13 @@ class World:
                 self.feeder.update(self.time_s)
             self.suction.update()
             self.collisions.update()
+            self.resting.update(self.time_s)
+            for hook in self._step_hooks:
+                hook()
+
+    def add_step_hook(self, hook: Callable[[], None]) -> None:
+        """Call `hook()` after every physics step, after the world's own parts (fault injection uses it)."""
+        self._step_hooks.append(hook)
 
     def step_for(self, duration_s: float) -> None:
         """Advance physics by a duration, rounded to whole steps."""
@@ -191,6 +222,7 @@ class World:
             raise ValueError(f"box {box.number} is held by the cup; release it first")
         p.removeBody(box.body_id, physicsClientId=self.client.id)
         del self._boxes[box.body_id]
+        self._sleep_disabled.discard(box.body_id)
 
     @property
     def boxes(self) -> tuple[Box, ...]:
@@ -216,9 +248,17 @@ class World:
         """Let resting boxes sleep (fast) or keep them awake and simulated every step (exact creep)."""
         state = p.ACTIVATION_STATE_ENABLE_SLEEPING if allowed else p.ACTIVATION_STATE_DISABLE_SLEEPING
         for box in boxes:
+            if allowed:
+                self._sleep_disabled.discard(box.body_id)
+            else:
+                self._sleep_disabled.add(box.body_id)
             p.changeDynamics(box.body_id, -1, activationState=state, physicsClientId=self.client.id)
             if not allowed:
                 p.changeDynamics(box.body_id, -1, activationState=p.ACTIVATION_STATE_WAKE_UP, physicsClientId=self.client.id)
+
+    def _keep_awake(self, box: Box, position_m) -> bool:
+        """Boxes the resting rule leaves alone: held, sleep disabled, or on the belt (it drives them)."""
+        return box == self.suction.held_box or box.body_id in self._sleep_disabled or self.conveyor.over_belt(position_m)
 
     # ------------------------------------------------------------ events and names
 

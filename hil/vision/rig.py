@@ -5,6 +5,7 @@ This is where the simulated camera meets OpenCV; detection and calibration never
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from hil.config import CameraConfig
@@ -19,6 +20,10 @@ class CameraRig:
     def __init__(self, config: CameraConfig):
         self.camera = Camera(config)
         self.imaging = Imaging(config, self.camera.intrinsics.matrix())
+        # Plant faults: a covered lens or dead sensor, a wrong exposure, a camera knocked sideways.
+        self.blackout = False
+        self.exposure_gain: float | None = None
+        self.shift_u_px = 0.0
 
     def render(self, client: Client) -> Frame:
         """The ideal frame (RGB and segmentation mask): ground truth, for evaluation only."""
@@ -26,8 +31,19 @@ class CameraRig:
 
     def capture(self, client: Client, rng: np.random.Generator, *, exposure_gain: float | None = None) -> np.ndarray:
         """The image the detector gets (RGB uint8, H x W x 3), noise drawn from `rng`."""
-        return self.imaging.apply(self.render(client).rgb, rng, exposure_gain=exposure_gain)
+        rgb = self.render(client).rgb
+        if self.blackout:
+            rgb = np.zeros_like(rgb)
+        elif self.shift_u_px:
+            rgb = _shifted(rgb, self.shift_u_px)
+        return self.imaging.apply(rgb, rng, exposure_gain=self.exposure_gain if exposure_gain is None else exposure_gain)
 
     def pixels_of(self, points_in_world_m) -> np.ndarray:
         """Where world points (N x 3, metres) appear in the captured (distorted) image: ground truth pixels."""
         return self.imaging.distort_pixels(self.camera.project(points_in_world_m))
+
+
+def _shifted(rgb: np.ndarray, du_px: float) -> np.ndarray:
+    """The image moved `du_px` to the right (edge pixels repeated): the scene seen by a camera that moved."""
+    move = np.array([[1.0, 0.0, du_px], [0.0, 1.0, 0.0]])
+    return cv2.warpAffine(rgb, move, (rgb.shape[1], rgb.shape[0]), borderMode=cv2.BORDER_REPLICATE)

@@ -1,0 +1,185 @@
+"""Fault injection into the plant: the scenario's `[[faults]]` applied to the world, camera, feeder and PLC.
+
+Faults go into the plant only (the belt, the feeder, the cup, the camera, the PLC emulator),
+never into the cell's decisions: the cell has to notice them from its own signals. Each fault
+opens a window at its trigger and closes it `duration_s` later (or never):
+
+| kind | trigger `box = k` starts it when | effect on the plant |
+|---|---|---|
+| suction_leak | box k is carried `magnitude` mm from where it sealed | the cup vents (the box drops), no seal until it ends |
+| missing_box | (planned) | feed item k never comes |
+| box_rotated | (planned) | feed item k arrives turned by `magnitude` deg more |
+| box_offset | (planned) | feed item k arrives shifted `magnitude` mm across the belt |
+| conveyor_jam | box k is put on the belt | the belt stops |
+| camera_blackout | box k reaches the end stop | the camera delivers black frames |
+| camera_overexposure | box k reaches the end stop | exposure gain `magnitude` |
+| calibration_drift | box k reaches the end stop | the image moves `magnitude` px along u (camera knocked) |
+| plc_comm_loss | box k is held and carried 50 mm | the emulator stops answering (cable pulled) |
+| plc_following_error | box k is held and carried 50 mm | the emulator loses `magnitude` pulses on j1 |
+
+`at_s = t` starts a fault at simulated time t instead. The PLC kinds need the embedded emulator
+(`backend.kind = "plc"` without `plc_url`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from hil.config import FEEDER_FAULTS, FaultConfig, Scenario
+from hil.errors import ConfigError
+from hil.sim.world import World
+from hil.units import deg_to_rad, mm_to_m
+from hil.vision.rig import CameraRig
+
+# How far a held box must have been carried before a PLC fault "during the transfer" strikes.
+PLC_FAULT_TRAVEL_M = 0.05
+PLC_FAULTS = ("plc_comm_loss", "plc_following_error")
+_J1_AXIS = 1
+
+
+@dataclass
+class _Window:
+    """One fault's state: when it opened, and the switch that applies or lifts its effect."""
+
+    config: FaultConfig
+    apply: Callable[[bool], None]
+    ready: Callable[[], bool]
+    opened_s: float | None = None
+    closed: bool = False
+
+
+class FaultInjector:
+    """Applies a scenario's faults to one plant; `update()` runs after every physics step of the world."""
+
+    def __init__(self, scenario: Scenario, world: World, rig: CameraRig, *, emulator=None):
+        self.world, self.rig, self.emulator = world, rig, emulator
+        self._source = scenario.source
+        self._windows: list[_Window] = []
+        self._sealed_at_m: dict[int, tuple[float, float]] = {}
+        for index, config in enumerate(scenario.faults):
+            self._check(index, config, scenario)
+            if config.kind in FEEDER_FAULTS:
+                self._plan_feed(config)
+            else:
+                self._windows.append(_Window(config, apply=self._effect(config), ready=self._trigger(config)))
+        self.injected: list[tuple[float, str, int | None]] = []  # (time_s, kind, box) as each window opened
+        if self._windows:
+            world.add_step_hook(self.update)
+
+    @classmethod
+    def attach(cls, scenario: Scenario, backend, rig: CameraRig) -> "FaultInjector":
+        """An injector on a backend's plant (its world and, for the PLC backend, its embedded emulator)."""
+        return cls(scenario, backend.world, rig, emulator=getattr(backend, "emulator", None))
+
+    # ------------------------------------------------------------ set-up
+
+    def _check(self, index: int, config: FaultConfig, scenario: Scenario) -> None:
+        where = f"{self._source}: faults.{index}"
+        if config.box is not None and config.box > scenario.boxes.count:
+            raise ConfigError(f"{where}.box: {config.box} is beyond boxes.count = {scenario.boxes.count}")
+        if config.kind in PLC_FAULTS and self.emulator is None:
+            raise ConfigError(f"{where}.kind: {config.kind} needs the embedded PLC emulator "
+                              f"(backend.kind = \"plc\" without plc_url)")
+        if config.kind in FEEDER_FAULTS and self.world.feeder is None:
+            raise ConfigError(f"{where}.kind: {config.kind} needs the feeder")
+
+    def _plan_feed(self, config: FaultConfig) -> None:
+        feeder = self.world.feeder
+        if config.kind == "missing_box":
+            feeder.drop(config.box)
+        elif config.kind == "box_rotated":
+            feeder.alter(config.box, extra_yaw_rad=float(deg_to_rad(config.size)))
+        else:
+            feeder.alter(config.box, extra_offset_y_m=float(mm_to_m(config.size)))
+
+    def _trigger(self, config: FaultConfig) -> Callable[[], bool]:
+        if config.at_s is not None:
+            return lambda: self.world.time_s >= config.at_s - 1e-9
+        if config.kind == "suction_leak":
+            return lambda: self._carried_m(config.box) >= float(mm_to_m(config.size))
+        if config.kind in PLC_FAULTS:
+            return lambda: self._carried_m(config.box) >= PLC_FAULT_TRAVEL_M
+        if config.kind == "conveyor_jam":
+            return lambda: any(b.number >= config.box for b in self.world.boxes)
+        return lambda: self._at_stop(config.box)
+
+    def _effect(self, config: FaultConfig) -> Callable[[bool], None]:
+        world, rig, size = self.world, self.rig, config.size
+
+        def leak(on: bool) -> None:
+            world.suction.leaking = on
+            if on:
+                world.suction.vent()
+
+        def exposure(on: bool) -> None:
+            rig.exposure_gain = size if on else None
+
+        def drift(on: bool) -> None:
+            rig.shift_u_px = size if on else 0.0
+
+        def blackout(on: bool) -> None:
+            rig.blackout = on
+
+        effects = {
+            "suction_leak": leak,
+            "conveyor_jam": world.conveyor.set_jammed,
+            "camera_blackout": blackout,
+            "camera_overexposure": exposure,
+            "calibration_drift": drift,
+            "plc_comm_loss": self._pull_cable,
+            "plc_following_error": self._drop_pulses(round(size)),
+        }
+        return effects[config.kind]
+
+    def _pull_cable(self, on: bool) -> None:
+        if on:
+            self.emulator.stop_serving()
+
+    def _drop_pulses(self, count: int) -> Callable[[bool], None]:
+        def drop(on: bool) -> None:
+            if on:
+                self.emulator.call(lambda machine, now_s: machine.drop_pulses(_J1_AXIS, count))
+        return drop
+
+    # ------------------------------------------------------------ every step
+
+    def update(self) -> None:
+        """Open the windows whose trigger has come and close those whose time is up."""
+        now_s = self.world.time_s
+        for window in self._windows:
+            if window.closed:
+                continue
+            if window.opened_s is None:
+                if window.ready():
+                    window.opened_s = now_s
+                    window.apply(True)
+                    self.injected.append((now_s, window.config.kind, window.config.box))
+                    if window.config.kind == "suction_leak" and window.config.duration_s is None:
+                        self._close(window)
+            elif window.config.duration_s is not None and now_s >= window.opened_s + window.config.duration_s - 1e-9:
+                self._close(window)
+
+    @staticmethod
+    def _close(window: _Window) -> None:
+        window.apply(False)
+        window.closed = True
+
+    def _at_stop(self, number: int) -> bool:
+        """True once box `number` has reached the end stop (within half a box length of the pick point)."""
+        box = next((b for b in self.world.boxes if b.number == number), None)
+        if box is None:
+            return False
+        x, y = self.world.box_pose(box).position_m[:2]
+        pick_x, pick_y = self.world.conveyor.pick_xy_m
+        return abs(x - pick_x) < box.size_m[0] / 2.0 and abs(y - pick_y) < self.world.conveyor.width_m / 2.0
+
+    def _carried_m(self, number: int) -> float:
+        """How far (XY) box `number` has been carried since the cup sealed it; 0 while not held."""
+        held = self.world.suction.held_box
+        if held is None or held.number != number:
+            return 0.0
+        x, y = self.world.box_pose(held).position_m[:2]
+        x0, y0 = self._sealed_at_m.setdefault(number, (x, y))
+        return math.hypot(x - x0, y - y0)

@@ -1,0 +1,32 @@
+"""The run benchmark runs a scenario end to end and prints the real-time factor and the breakdown."""
+
+import importlib.util
+from pathlib import Path
+
+BENCH = Path(__file__).resolve().parent.parent / "tools" / "bench_run.py"
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("bench_run", BENCH)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    return bench
+
+
+def test_bench_run_prints_wall_time_real_time_factor_size_and_every_part(capsys, tmp_path):
+    out_path = tmp_path / "bench.rrd"
+    assert _bench().main(["smoke", "--boxes", "1", "--out", str(out_path)]) == 0
+    out = capsys.readouterr().out
+    assert "1/1 boxes placed" in out
+    for label in ("wall time:", "simulated time:", "real-time factor:", "recording size:", "physics", "rendering",
+                  "vision", "recording", "cell hook", "calibration", "other"):
+        assert label in out, label
+    assert out_path.stat().st_size > 0
+
+
+def test_bench_run_puts_the_original_functions_back_after_the_run():
+    bench = _bench()
+    before = [getattr(owner, name) for owner, name, _ in bench._targets()]
+    with bench.timed_parts(bench.PartClock()):
+        pass
+    assert [getattr(owner, name) for owner, name, _ in bench._targets()] == before
