@@ -252,7 +252,7 @@ class CellRun:
     def _return(self, slot: int, box: int, start: AxisState) -> AxisState:
         """The return from the place: above the next box when it is already imaged, else home."""
         more = self._expect <= self.scenario.boxes.count
-        if more and self._next is None:
+        if more and self._next is None and not self.backend.real_time:
             self._try_sighting()
         target = None if self._next is None else self._next.pick
         phase = self._plan(lambda: self._planner.plan_return(slot, start, target), box)
@@ -322,8 +322,13 @@ class CellRun:
             self._record_boxes(t_s)
         if self._stop_cause is None and not self._box_lost:
             self._watch(sample, switch_made)
-        if self._next is None and self._phase.name in ("descend_place", "release", "lift_place"):
+        if self._next is None and self._phase.name in ("descend_place", "release", "lift_place") and self._may_render():
             self._try_sighting()
+
+    def _may_render(self) -> bool:
+        """Rendering a frame stalls the control loop for ~0.1 s: harmless in simulated time, and on a
+        real-time backend only while the arm stands still (a dwell), or the twin misses the motion."""
+        return not self.backend.real_time or (self._phase is not None and self._phase.is_dwell)
 
     @property
     def _following_kind(self) -> str:

@@ -85,6 +85,10 @@ class PhaseResult:
 class Backend(Protocol):
     """What executes the plan: `SimBackend` (physics) or a PLC backend (real motors, real time)."""
 
+    #: True when the backend runs on the wall clock (a PLC): the caller must not block between
+    #: samples while the arm moves. False for simulated time.
+    real_time: bool
+
     @property
     def time_s(self) -> float:
         """The backend clock (s)."""

@@ -38,6 +38,8 @@ BLEND_SPEED_MIN = 1e-9
 class PlcBackend:
     """The `Backend` of a PLC (or its emulator): real time, a twin world following the pulse counters."""
 
+    real_time = True
+
     def __init__(self, driver: PlcAxisDriver, twin: World, *, emulator: EmulatorThread | None = None,
                  clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep):
         self.driver = driver
@@ -52,6 +54,7 @@ class PlcBackend:
         self._fault: str | None = None
         self._lost = False
         self._closed = False
+        self._active: PhaseProfile | None = None
         # Commanded (planned, at the PLC's time) vs reported pulse counts per sample, for the recording.
         self.on_pulses: Callable[[float, np.ndarray, tuple[int, ...]], None] | None = None
 
@@ -113,8 +116,16 @@ class PlcBackend:
             self.driver.begin_phase(q_samples, continues=bool(np.any(np.abs(phase.end.qd) > BLEND_SPEED_MIN)))
         except PlanningError as exc:
             raise PlanningError(f"box {phase.box}, {phase.name}: {exc}") from None
-        worst, samples = np.zeros(4), 0
         deadline_s = started_s + phase.duration_s + PHASE_GRACE_S
+        self._active = phase
+        try:
+            return self._run(phase, started_s, deadline_s, on_sample)
+        finally:
+            self._active = None
+
+    def _run(self, phase: PhaseProfile, started_s: float, deadline_s: float,
+             on_sample: SampleHook | None) -> PhaseResult:
+        worst, samples = np.zeros(4), 0
         while True:
             status = self._poll()
             if status is None:
@@ -211,16 +222,38 @@ class PlcBackend:
         if due > steps:
             self._twin_t0_s -= (due - steps) * self.world.dt_s
         self.world.suction.set_valve(status.valve)
-        start, robot = self._q, self.world.robot
-        for k in range(1, steps + 1):
-            robot.set_targets(start + (target - start) * k / steps, (target - start) / (steps * self.world.dt_s))
-            self.world.step()
+        robot, dt_s = self.world.robot, self.world.dt_s
+        if steps:
+            targets = self._twin_targets(self._q, target, steps)
+            velocities = np.diff(np.vstack([self._q, targets]), axis=0) / dt_s
+            for q, qd in zip(targets, velocities):
+                robot.set_targets(q, qd)
+                self.world.step()
         if steps:
             robot.set_targets(target)
         self._q = np.asarray(target, dtype=float)
         if self._emulator is not None:
             vacuum = self.world.suction.vacuum_switch
             self._emulator.call(lambda machine, now: machine.set_input("vacuum_switch", vacuum, now))
+
+    def _twin_targets(self, start: np.ndarray, target: np.ndarray, steps: int) -> np.ndarray:
+        """The twin's joint targets for `steps` catch-up steps from `start` to the reported `target`.
+
+        The counters arrive once per poll, a few counts apart and late when the PC is busy; a
+        straight line between two reports puts every change of velocity into one physics step and
+        shakes the carried box. While the PLC runs the current phase, the twin instead moves along
+        the phase's planned path, offset so that it leaves `start` and lands on `target`.
+        """
+        fraction = (np.arange(1, steps + 1) / steps)[:, None]
+        begun_s, phase, dt_s = self.driver.phase_started_s, self._active, self.world.dt_s
+        if phase is None or begun_s is None:
+            return start + (target - start) * fraction
+        t_s = self.time_s - (begun_s - self._t0_s) - dt_s * np.arange(steps, -1, -1)
+        if t_s[0] < 0.0 or t_s[-1] > phase.duration_s:
+            return start + (target - start) * fraction
+        planned = phase.at_time(t_s)[0]
+        offset_start, offset_end = start - planned[0], target - planned[-1]
+        return planned[1:] + offset_start + (offset_end - offset_start) * fraction
 
     def _result(self, phase: PhaseProfile, started_s: float, worst: np.ndarray, samples: int,
                 fault: str | None) -> PhaseResult:

@@ -30,6 +30,8 @@ _TIME_EPS_S = 1e-12
 class SimBackend:
     """The `Backend` of the simulator: owns a `World` and steps it along each phase."""
 
+    real_time = False
+
     def __init__(self, world: World):
         self.world = world
         self._dt_s = world.dt_s
