@@ -600,7 +600,7 @@ class CellRun:
             t_s,
             image,
             centroids_px=[b.centroid_px for b in blobs],
-            outlines_px=[blob_corners_px(b) for b in blobs],
+            outlines_px=[b.corners_px() for b in blobs],
             labels=[b.colour or "?" for b in blobs],
         )
 
@@ -628,15 +628,6 @@ def arm_points_m(geometry, q) -> np.ndarray:
     links = np.column_stack([np.vstack(segments), np.full(len(s) * 3, link_z)])
     quill = np.column_stack([np.tile(joints[-1], (len(s), 1)), tool_z + s[:, 0] * _ARM_ABOVE_TOOL_M])
     return np.vstack([links, quill])
-
-
-def blob_corners_px(blob: Blob) -> np.ndarray:
-    """The four corners (4 x 2 px) of a blob's minimum-area rectangle."""
-    u, v = blob.centroid_px
-    along = 0.5 * blob.length_px * np.array([math.cos(blob.angle_rad), math.sin(blob.angle_rad)])
-    across = 0.5 * blob.width_px * np.array([-math.sin(blob.angle_rad), math.cos(blob.angle_rad)])
-    centre = np.array([u, v])
-    return np.array([centre + along + across, centre - along + across, centre - along - across, centre + along - across])
 
 
 def _describe_metrics(metrics) -> str:
