@@ -28,6 +28,9 @@ from hil.plc.pulses import segment_times_s
 from hil.plc.registers import AxisState
 from hil.sim.world import World
 
+# Share of the twin's offset from the counters corrected per report (an observer with a time
+# constant of a few polls): the twin moves with the plan and converges on the counters.
+TWIN_OFFSET_GAIN = 0.25
 # Physics steps the twin may take in one catch-up; beyond that it drops wall time rather than stall.
 MAX_CATCHUP_STEPS = 48
 # A phase ending faster than this (m/s or rad/s) on some axis blends into the next one; below it,
@@ -49,7 +52,8 @@ class PlcBackend:
         self._sleep = sleep
         self._t0_s = clock()
         self._twin_t0_s = twin.time_s
-        self._q = twin.robot.joint_positions()
+        self._q = twin.robot.joint_positions()  # the PLC's reported positions
+        self._twin_q = self._q.copy()  # the twin's last drive target
         self._stop_requested = False
         self._fault: str | None = None
         self._lost = False
@@ -224,36 +228,39 @@ class PlcBackend:
         self.world.suction.set_valve(status.valve)
         robot, dt_s = self.world.robot, self.world.dt_s
         if steps:
-            targets = self._twin_targets(self._q, target, steps)
-            velocities = np.diff(np.vstack([self._q, targets]), axis=0) / dt_s
+            targets = self._twin_targets(target, steps)
+            velocities = np.diff(np.vstack([self._twin_q, targets]), axis=0) / dt_s
             for q, qd in zip(targets, velocities):
                 robot.set_targets(q, qd)
                 self.world.step()
-        if steps:
-            robot.set_targets(target)
+            robot.set_targets(targets[-1])
+            self._twin_q = targets[-1]
         self._q = np.asarray(target, dtype=float)
         if self._emulator is not None:
             vacuum = self.world.suction.vacuum_switch
             self._emulator.call(lambda machine, now: machine.set_input("vacuum_switch", vacuum, now))
 
-    def _twin_targets(self, start: np.ndarray, target: np.ndarray, steps: int) -> np.ndarray:
-        """The twin's joint targets for `steps` catch-up steps from `start` to the reported `target`.
+    def _twin_targets(self, target: np.ndarray, steps: int) -> np.ndarray:
+        """The twin's joint targets for its next `steps` physics steps, given the reported `target`.
 
-        The counters arrive once per poll, a few counts apart and late when the PC is busy; a
-        straight line between two reports puts every change of velocity into one physics step and
-        shakes the carried box. While the PLC runs the current phase, the twin instead moves along
-        the phase's planned path, offset so that it leaves `start` and lands on `target`.
+        The counters arrive once per poll, in bursts (each segment's pulses come out within 90 % of
+        it) and late when the PC is busy; a straight line between two reports puts every change of
+        velocity into one physics step and shakes the carried box. While the PLC runs the current
+        phase, the twin moves along the phase's planned path on its own clock and corrects a share
+        of its offset from the counters per report (an observer with a time constant of a few polls).
         """
+        start, dt_s = self._twin_q, self.world.dt_s
         fraction = (np.arange(1, steps + 1) / steps)[:, None]
-        begun_s, phase, dt_s = self.driver.phase_started_s, self._active, self.world.dt_s
+        begun_s, phase = self.driver.phase_started_s, self._active
         if phase is None or begun_s is None:
             return start + (target - start) * fraction
-        t_s = self.time_s - (begun_s - self._t0_s) - dt_s * np.arange(steps, -1, -1)
+        twin_now_s = self.world.time_s - self._twin_t0_s  # backend time the twin has reached
+        t_s = twin_now_s - (begun_s - self._t0_s) + dt_s * np.arange(steps + 1)
         if t_s[0] < 0.0 or t_s[-1] > phase.duration_s:
             return start + (target - start) * fraction
         planned = phase.at_time(t_s)[0]
         offset_start, offset_end = start - planned[0], target - planned[-1]
-        return planned[1:] + offset_start + (offset_end - offset_start) * fraction
+        return planned[1:] + offset_start + (offset_end - offset_start) * fraction * TWIN_OFFSET_GAIN
 
     def _result(self, phase: PhaseProfile, started_s: float, worst: np.ndarray, samples: int,
                 fault: str | None) -> PhaseResult:

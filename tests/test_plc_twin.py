@@ -1,0 +1,42 @@
+"""The PLC twin moves like the planned arm between counter reports, not in jerks from poll to poll."""
+
+import numpy as np
+import pytest
+
+from hil.backend.plc import PlcBackend
+from hil.planning.plan import plan_scenario
+
+# Largest twin acceleration of j2 and j3 during a transfer, as a multiple of the plan's. Following
+# the counters in straight lines from poll to poll gives 7-11x (the whole change of velocity of a
+# 20 ms poll lands in one 4 ms physics step), which shakes a carried box off the cup.
+MAX_ACCEL_RATIO = 3.0
+
+
+@pytest.fixture(scope="module")
+def transfer_accelerations(default_scenario):
+    """(twin, planned) peak |acceleration| of j1..j3 in the middle 80 % of box 1's transfer on the emulator."""
+    scenario = default_scenario.with_updates({"boxes.count": 1})
+    phases = list(plan_scenario(scenario).boxes[0].phases)
+    at = [p.name for p in phases].index("transfer")
+    backend = PlcBackend.connect(scenario, np.random.default_rng(0), feeder=False)
+    positions = []
+    try:
+        for phase in phases[:at]:
+            backend.execute(phase)
+        backend.world.add_step_hook(lambda: positions.append(backend.world.robot.joint_positions().copy()))
+        result = backend.execute(phases[at])
+    finally:
+        backend.close()
+    assert result.completed
+    dt_s = scenario.physics.dt_s
+    q = np.array(positions)
+    accel = np.abs(np.diff(q, 2, axis=0)) / dt_s**2
+    trim = len(accel) // 10
+    planned = np.abs(phases[at].sample(dt_s).qdd).max(axis=0)
+    return accel[trim:-trim, 1:].max(axis=0), planned[1:]
+
+
+def test_twin_accelerates_like_the_plan_during_a_transfer(transfer_accelerations):
+    twin, planned = transfer_accelerations
+    assert twin[1] <= MAX_ACCEL_RATIO * planned[1]  # j2
+    assert twin[2] <= MAX_ACCEL_RATIO * planned[2]  # j3
