@@ -222,9 +222,7 @@ class CellRun:
         try:
             self._place_all()
         except _Abort:
-            pass
-        finally:
-            self.report.wall_time_s = time.perf_counter() - wall_start
+            pass  # the fault is in the report and the arm has stopped; judge what was placed
         self._judge_stack()
         self.report.sim_time_s = self.world.time_s
         self.report.wall_time_s = time.perf_counter() - wall_start
