@@ -6,15 +6,17 @@ import pytest
 from hil.backend.plc import PlcBackend
 from hil.planning.plan import plan_scenario
 
-# Largest twin acceleration of j2 and j3 during a transfer, as a multiple of the plan's. Following
-# the counters in straight lines from poll to poll gives 7-11x (the whole change of velocity of a
-# 20 ms poll lands in one 4 ms physics step), which shakes a carried box off the cup.
-MAX_ACCEL_RATIO = 3.0
+# 95th percentile of the twin's j2 and j3 acceleration during a transfer, as a multiple of the plan's
+# peak. Following the counters in straight lines from poll to poll gives 4-7x (the whole change of
+# velocity of a 20 ms poll lands in one 4 ms physics step), which shakes a carried box off the cup;
+# following the plan between reports gives about 1x. A percentile, because the hand-over from the
+# previous phase may leave one or two isolated steps.
+MAX_ACCEL_RATIO = 2.0
 
 
 @pytest.fixture(scope="module")
 def transfer_accelerations(default_scenario):
-    """(twin, planned) peak |acceleration| of j1..j3 in the middle 80 % of box 1's transfer on the emulator."""
+    """(twin 95th percentile, planned peak) |acceleration| of j1..j3 in the middle 80 % of box 1's transfer."""
     scenario = default_scenario.with_updates({"boxes.count": 1})
     phases = list(plan_scenario(scenario).boxes[0].phases)
     at = [p.name for p in phases].index("transfer")
@@ -33,7 +35,7 @@ def transfer_accelerations(default_scenario):
     accel = np.abs(np.diff(q, 2, axis=0)) / dt_s**2
     trim = len(accel) // 10
     planned = np.abs(phases[at].sample(dt_s).qdd).max(axis=0)
-    return accel[trim:-trim, 1:].max(axis=0), planned[1:]
+    return np.percentile(accel[trim:-trim, 1:], 95, axis=0), planned[1:]
 
 
 def test_twin_accelerates_like_the_plan_during_a_transfer(transfer_accelerations):
