@@ -22,7 +22,7 @@ Faults it detects (report `faults[].kind`) and what it does (`recovery`):
 | box_rotated | box at the stop turned beyond 3 deg | wait until it lies square or at rest; stop after SETTLE_TIMEOUT_S |
 | calibration_drift | measured X of the box at the stop off the stop face | stop |
 | box_offset | box centre beyond the pick window across the belt | stop |
-| plc_following_error | measured axis off the plan beyond FOLLOWING_LIMIT (or the PLC's POSITION_MISMATCH); `following_error` on the simulator | stop |
+| plc_following_error | measured axis off the plan beyond the following limit (or the PLC's POSITION_MISMATCH); `following_error` on the simulator | stop |
 | plc_comm_loss | no reply from the PLC | stop (the PLC watchdog stops the axes) |
 | no_seal, vision_no_box, motion_fault, planning_error | as named | stop |
 """
@@ -85,9 +85,12 @@ CAMERA_TIMEOUT_S = 5.0
 # Frame health: a mean grey level below this is a dark frame; this fraction of clipped pixels a saturated one.
 DARK_MEAN_GREY = 12.0
 SATURATED_FRACTION = 0.5
-# Following limit between the planned and the measured position: z (m), j1..j3 (rad). The PLC's
-# counters are read once per poll, so its normal lag is up to a poll at full speed (~20 mrad).
-FOLLOWING_LIMIT = np.array([0.005, 0.06, 0.06, 0.06])
+# Following limit between the planned and the measured position, per axis: a floor (z m, j1..j3
+# rad) plus the distance the axis covers at full speed in FOLLOWING_LAG_S. A PLC's counters are read
+# once per poll and the plan is evaluated at the PC's clock, so a fast axis (j3 at 360 deg/s) is
+# legitimately ~0.1 rad "off" a late sample.
+FOLLOWING_FLOOR = np.array([0.003, 0.02, 0.02, 0.02])
+FOLLOWING_LAG_S = 0.03
 # The arm counts as clear of the camera when every sampled point of it projects at least this far
 # outside the image (the links are 50 mm wide, ~30 px at the arm's height).
 ARM_CLEAR_MARGIN_PX = 40.0
@@ -189,6 +192,7 @@ class CellRun:
         self._rig = rig or CameraRig(scenario.camera)
         self._geometry = load_geometry(scenario.robot.urdf)
         self._planner = MotionPlanner(scenario, blend=blend)
+        self._following_limit = FOLLOWING_FLOOR + self._planner.limits.velocity * FOLLOWING_LAG_S
         self._eye = PhotoEye(world)
         self._belt = BeltMonitor(world)
         self._on_progress = on_progress or (lambda placed, total, t: None)
@@ -334,7 +338,7 @@ class CellRun:
 
     def _watch(self, sample: TrackingSample, switch_made: bool) -> None:
         """Stop the arm when the carried box is lost or an axis does not follow the plan."""
-        excess = np.abs(np.asarray(sample.q_measured) - np.asarray(sample.q_planned)) / FOLLOWING_LIMIT
+        excess = np.abs(np.asarray(sample.q_measured) - np.asarray(sample.q_planned)) / self._following_limit
         if self._carrying and not switch_made:
             self._carrying = False
             self.backend.stop()
@@ -347,7 +351,7 @@ class CellRun:
             error = abs(sample.q_measured[axis] - sample.q_planned[axis]) * 1e3
             self.backend.stop()
             self._stop_cause = (self._following_kind, f"{self._phase.name}: {JOINT_NAMES[axis]} is {error:.1f} {unit} "
-                                f"off the plan (limit {FOLLOWING_LIMIT[axis] * 1e3:.0f} {unit})")
+                                f"off the plan (limit {self._following_limit[axis] * 1e3:.0f} {unit})")
 
     def _update_signals(self) -> None:
         """Sample the photo-eye and the belt encoder; a belt that stops is reported once per stop."""
