@@ -52,3 +52,28 @@ def test_rerun_urdf_loader_reads_every_joint():
 
     tree = UrdfTree.from_file_path(robot_urdf())
     assert {j.name for j in tree.joints()} >= {"z", "j1", "j2", "j3", "tool"}
+
+
+def test_arm_links_have_tight_bounding_boxes_so_a_nearby_stack_is_not_woken(geometry):
+    # A tilted principal-axes frame (from a product of inertia) makes Bullet's box of a link's
+    # collision shape several times taller than the shape; the arm then wakes the stack it passes.
+    from hil.sim.bodies import Client
+    from hil.sim.robot import Robot
+
+    client = Client.connect()
+    try:
+        robot = Robot(client, robot_urdf())
+        rng = np.random.default_rng(5)
+        lo, hi = np.array(geometry.lower_rad), np.array(geometry.upper_rad)
+        worst_excess_m = 0.0
+        for _ in range(50):
+            robot.reset(np.concatenate([[rng.uniform(*geometry.z_limits_m)], rng.uniform(lo, hi)]))
+            for link in robot.link_names:
+                shapes = p.getCollisionShapeData(robot.body_id, link, physicsClientId=client.id)
+                if len(shapes) != 1 or shapes[0][2] != p.GEOM_BOX:
+                    continue
+                low, high = p.getAABB(robot.body_id, link, physicsClientId=client.id)
+                worst_excess_m = max(worst_excess_m, (high[2] - low[2]) - shapes[0][3][2])
+        assert worst_excess_m <= 0.003  # the 1 mm collision margin on each side
+    finally:
+        client.disconnect()

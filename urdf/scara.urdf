@@ -50,7 +50,7 @@
     <inertial>
       <origin xyz="-0.0112 0 -0.0375"/>
       <mass value="1.6"/>
-      <inertia ixx="0.002622" ixy="0" ixz="0.000675" iyy="0.00318" iyz="0" izz="0.002099"/>
+      <inertia ixx="0.002622" ixy="0" ixz="0" iyy="0.00318" iyz="0" izz="0.002099"/>
     </inertial>
     <visual>
       <origin xyz="-0.03 0 0"/>
@@ -76,7 +76,7 @@
     <inertial>
       <origin xyz="0.0925 0 0.0402"/>
       <mass value="1.4933"/>
-      <inertia ixx="0.0021" ixy="0" ixz="0.00345" iyy="0.01561" iyz="0" izz="0.01426"/>
+      <inertia ixx="0.0021" ixy="0" ixz="0" iyy="0.01561" iyz="0" izz="0.01426"/>
     </inertial>
     <visual>
       <origin xyz="0.13 0 0"/>
@@ -106,7 +106,7 @@
     <inertial>
       <origin xyz="0.0869 0 0.0405"/>
       <mass value="1.4809"/>
-      <inertia ixx="0.00208" ixy="0" ixz="0.003115" iyy="0.01323" iyz="0" izz="0.01191"/>
+      <inertia ixx="0.00208" ixy="0" ixz="0" iyy="0.01323" iyz="0" izz="0.01191"/>
     </inertial>
     <visual>
       <origin xyz="0.12 0 -0.035"/>
