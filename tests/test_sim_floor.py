@@ -1,11 +1,11 @@
-"""The floor is drawn only where the scenario camera can see it: the image is that of a whole floor."""
+"""The camera paints the floor it sees instead of drawing it: the image is that of a whole floor."""
 
 import numpy as np
 import pybullet as p
 import pytest
 
 from hil.config import load_scenario
-from hil.sim.camera import Camera
+from hil.sim.camera import FLOOR_RGBA, Camera
 from hil.sim.world import World
 
 
@@ -14,24 +14,39 @@ def scenario():
     return load_scenario("default")
 
 
-def test_the_camera_image_equals_the_image_with_a_whole_floor_under_the_belt(scenario):
+def _whole_floor(world: World) -> None:
+    cid = world.client.id
+    whole = p.createVisualShape(p.GEOM_BOX, halfExtents=(1.5, 1.5, 0.001), visualFramePosition=(0, 0, -0.001),
+                                rgbaColor=FLOOR_RGBA, physicsClientId=cid)
+    p.createMultiBody(0.0, -1, whole, physicsClientId=cid)
+
+
+def test_the_camera_image_equals_the_image_of_a_whole_drawn_floor(scenario):
     camera = Camera(scenario.camera)
     with World(scenario, np.random.default_rng(0), feeder=False) as world:
         x, y = world.conveyor.pick_xy_m
         world.add_box((x, y, world.conveyor.top_z_m + 0.006))
         world.step()
-        cut = camera.render(world.client)
-        cid = world.client.id
-        whole = p.createVisualShape(p.GEOM_BOX, halfExtents=(1.5, 1.5, 0.001), visualFramePosition=(0, 0, -0.001),
-                                    rgbaColor=(0.55, 0.55, 0.52, 1.0), physicsClientId=cid)
-        p.createMultiBody(0.0, -1, whole, physicsClientId=cid)
-        reference = camera.render(world.client)
-    assert np.array_equal(cut.rgb, reference.rgb)
+        painted = camera.render(world.client)
+        _whole_floor(world)
+        drawn = camera.render(world.client)
+    assert (painted.seg < 0).mean() > 0.3  # most of the view is floor, so the test means something
+    assert np.array_equal(painted.rgb, drawn.rgb)
 
 
-def test_the_floor_is_cut_under_the_belt_only_when_the_camera_is_above_the_belt(scenario):
-    aside = scenario.with_updates({"camera.position_mm": [300.0, 0.0, 700.0]})
-    with World(scenario, np.random.default_rng(0), feeder=False) as above_belt, \
-            World(aside, np.random.default_rng(0), feeder=False) as beside_belt:
-        assert len(above_belt._floor_tiles()) == 4
-        assert len(beside_belt._floor_tiles()) == 1
+def test_no_floor_face_lies_in_the_camera_view(scenario):
+    camera = Camera(scenario.camera)
+    with World(scenario, np.random.default_rng(0), feeder=False) as world:
+        frame = camera.render(world.client)
+        assert not (frame.seg == world.floor_id).any()
+        assert len(world._floor_tiles()) == 4
+
+
+def test_the_whole_floor_is_drawn_on_request_and_the_camera_image_is_the_same(scenario):
+    camera = Camera(scenario.camera)
+    with World(scenario, np.random.default_rng(0), feeder=False) as painted, \
+            World(scenario, np.random.default_rng(0), feeder=False, whole_floor=True) as drawn:
+        assert len(drawn._floor_tiles()) == 1
+        frame = camera.render(drawn.client)
+        assert (frame.seg == drawn.floor_id).mean() > 0.3
+        assert np.array_equal(frame.rgb, camera.render(painted.client).rgb)

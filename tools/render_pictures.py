@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     scenario = load_scenario("default")
     rng = np.random.default_rng(scenario.seed)
-    with World(scenario, rng) as world:
+    with World(scenario, rng, whole_floor=True) as world:  # the oblique view sees under the camera too
         build_pattern(world, pallet_cells(scenario), rng)
         world.step_for(3.0)  # the feeder's first boxes reach the end stop
         rig = CameraRig(scenario.camera)

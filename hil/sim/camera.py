@@ -28,6 +28,11 @@ LIGHT_AMBIENT = 0.2
 LIGHT_DIFFUSE = 0.8
 LIGHT_SPECULAR = 0.0
 
+# The floor. The world does not draw it where the camera looks (TinyRenderer's cost grows with every
+# pixel a face covers, and the floor covers most of the image); an evenly lit plane with no shadows
+# is one flat colour, so the camera paints the pixels that no body covers in that colour instead.
+FLOOR_RGBA = (0.55, 0.55, 0.52, 1.0)
+
 # OpenGL's camera looks along -z with y up; the OpenCV camera looks along +z with y down.
 _GL_FROM_CV = np.diag([1.0, -1.0, -1.0, 1.0])
 
@@ -50,7 +55,7 @@ class Intrinsics:
 
 @dataclass(frozen=True)
 class Frame:
-    """One rendered image: RGB uint8 (H x W x 3) and pybullet's segmentation mask (body id per pixel, -1 empty)."""
+    """One rendered image: RGB uint8 (H x W x 3) and pybullet's segmentation mask (body id per pixel, -1 for the floor)."""
 
     rgb: np.ndarray
     seg: np.ndarray
@@ -62,6 +67,13 @@ def intrinsics_from_config(camera: CameraConfig) -> Intrinsics:
     # TinyRenderer samples at integer viewport coordinates and flips rows as (H - 1 - y): the optical axis
     # lands on u = W/2, v = H/2 - 1 in pixel-centre coordinates (measured to 0.01 px on rendered discs).
     return Intrinsics(fy, fy, camera.width_px / 2.0, camera.height_px / 2.0 - 1.0, camera.width_px, camera.height_px)
+
+
+def lit_rgb(rgba) -> np.ndarray:
+    """The colour (uint8 RGB) TinyRenderer gives a face of colour `rgba` that faces straight up."""
+    light = np.asarray(LIGHT_DIRECTION, dtype=float) / np.linalg.norm(LIGHT_DIRECTION)
+    intensity = LIGHT_AMBIENT + LIGHT_DIFFUSE * max(0.0, float(light[2]))
+    return np.floor(np.asarray(rgba[:3], dtype=float) * 255.0 * intensity).astype(np.uint8)
 
 
 def world_from_camera(camera: CameraConfig) -> np.ndarray:
@@ -86,6 +98,7 @@ class Camera:
         self.camera_from_world = np.linalg.inv(self.world_from_camera)
         gl_view = _GL_FROM_CV @ self.camera_from_world
         self._view = gl_view.T.reshape(-1).tolist()  # pybullet takes column-major 4x4 matrices
+        self._floor_rgb = lit_rgb(FLOOR_RGBA)
         self._projection = p.computeProjectionMatrixFOV(
             fov=config.fov_deg, aspect=config.width_px / config.height_px, nearVal=NEAR_M, farVal=FAR_M
         )
@@ -128,8 +141,17 @@ class Camera:
             physicsClientId=client.id,
         )
         rgb = np.ascontiguousarray(np.reshape(rgba, (height, width, 4))[:, :, :3], dtype=np.uint8)
-        mask = np.reshape(seg, (height, width)).astype(np.int32)
+        mask = np.reshape(seg, (height, width)).astype(np.int32, copy=False)
+        np.copyto(rgb, self._floor_rgb, where=(mask < 0)[:, :, None])
         return Frame(rgb=rgb, seg=mask)
+
+    def floor_footprint_xy_m(self, margin_m: float = 0.01) -> tuple[float, float, float, float]:
+        """(x_min, x_max, y_min, y_max) of the floor (z = 0) the image can show, widened by `margin_m`."""
+        width, height = self.config.width_px, self.config.height_px
+        corners_px = [(-0.5, -0.5), (width - 0.5, -0.5), (-0.5, height - 0.5), (width - 0.5, height - 0.5)]
+        corners_m = self.unproject_to_plane(corners_px, 0.0)
+        (x0, y0), (x1, y1) = corners_m[:, :2].min(axis=0), corners_m[:, :2].max(axis=0)
+        return float(x0 - margin_m), float(x1 + margin_m), float(y0 - margin_m), float(y1 + margin_m)
 
 
 def render_overview(client: Client, *, target_m, distance_m: float, yaw_deg: float, pitch_deg: float,

@@ -103,9 +103,9 @@ class Conveyor:
             body, 0, lateralFriction=friction, frictionAnchor=1,
             activationState=p.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=cid,
         )
-        # A link without a visual is drawn from its collision box in white, coplanar with the slab
-        # top; give it the slab's colour so the camera sees one dark belt.
-        p.changeVisualShape(body, 0, rgbaColor=_BELT_RGBA, physicsClientId=cid)
+        # A link without a visual is drawn from its collision box (white, coplanar with the slab top);
+        # fully transparent, TinyRenderer skips it instead of drawing the belt's pixels twice.
+        p.changeVisualShape(body, 0, rgbaColor=(0.0, 0.0, 0.0, 0.0), physicsClientId=cid)
         return body
 
     def _drive(self) -> None:
@@ -170,14 +170,6 @@ class Conveyor:
         z = self.top_z_m + height_m / 2.0 + _DROP_M
         orientation = p.getQuaternionFromEuler((0.0, 0.0, yaw_rad), physicsClientId=self._client.id)
         return Pose((x, self.pick_xy_m[1] + offset_y_m, z), tuple(orientation))
-
-
-def belt_footprint_xy_m(scenario: Scenario) -> tuple[float, float, float, float]:
-    """The belt slab's footprint (x_min, x_max, y_min, y_max): from the end-stop face upstream."""
-    config = scenario.conveyor
-    end_x_m = float(mm_to_m(config.pick_x_mm - scenario.boxes.size_mm[0] / 2.0))
-    half_width_m, pick_y_m = float(mm_to_m(config.width_mm)) / 2.0, float(mm_to_m(config.pick_y_mm))
-    return end_x_m, end_x_m + float(mm_to_m(config.length_mm)), pick_y_m - half_width_m, pick_y_m + half_width_m
 
 
 @dataclass(frozen=True)

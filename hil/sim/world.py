@@ -19,7 +19,8 @@ from hil.config import Scenario
 from hil.sim.bodies import Client, create_box
 from hil.sim.boxes import Box, BoxState
 from hil.sim.collisions import CollisionMonitor
-from hil.sim.conveyor import Conveyor, FeedItem, Feeder, belt_footprint_xy_m, check_feeder_fits, plan_feed
+from hil.sim.camera import FLOOR_RGBA, Camera
+from hil.sim.conveyor import Conveyor, FeedItem, Feeder, check_feeder_fits, plan_feed
 from hil.sim.events import Event, EventLog
 from hil.sim.pose import Pose
 from hil.sim.resting import RestingBoxes
@@ -28,7 +29,6 @@ from hil.sim.suction import SuctionCup
 from hil.units import deg_to_rad, mm_to_m
 
 _FLOOR_HALF_M = 1.5
-_FLOOR_RGBA = (0.55, 0.55, 0.52, 1.0)
 _PALLET_RGBA = (0.76, 0.6, 0.42, 1.0)
 # Bullet multiplies the two friction coefficients of a contact: 1.0 lets the box's own value decide.
 _SUPPORT_FRICTION = 1.0
@@ -37,7 +37,9 @@ _SUPPORT_FRICTION = 1.0
 class World:
     """The simulated cell. `step()` advances physics; every part reads and writes through it."""
 
-    def __init__(self, scenario: Scenario, rng: np.random.Generator, *, gui: bool = False, feeder: bool = True):
+    def __init__(self, scenario: Scenario, rng: np.random.Generator, *, gui: bool = False, feeder: bool = True,
+                 whole_floor: bool | None = None):
+        """`whole_floor` draws the floor under the scenario camera too (default: only with `gui`)."""
         if feeder:
             check_feeder_fits(scenario)
         self.scenario = scenario
@@ -48,6 +50,7 @@ class World:
         self._boxes_made = 0
         self._sleep_disabled: set[int] = set()
         self._step_hooks: list[Callable[[], None]] = []
+        self.whole_floor = gui if whole_floor is None else whole_floor
         self.client = Client.connect(gui=gui)
         try:
             self._setup_physics()
@@ -83,23 +86,21 @@ class World:
             shapeTypes=[p.GEOM_BOX] * len(tiles),
             halfExtents=[(hx, hy, 0.001) for (_, _), (hx, hy) in tiles],
             visualFramePositions=[(x, y, -0.001) for (x, y), _ in tiles],
-            rgbaColors=[_FLOOR_RGBA] * len(tiles),
+            rgbaColors=[FLOOR_RGBA] * len(tiles),
             physicsClientId=cid,
-        )
+        ) if tiles else -1
         floor = p.createMultiBody(0.0, plane, visual, physicsClientId=cid)
         p.changeDynamics(floor, -1, lateralFriction=_SUPPORT_FRICTION, physicsClientId=cid)
         return floor
 
     def _floor_tiles(self) -> list[tuple[tuple[float, float], tuple[float, float]]]:
-        """The floor's visual as (centre, half size) rectangles: the whole square, or the square less
-        the belt's footprint when the camera is above that footprint. The camera then cannot see the
-        floor under the belt, and TinyRenderer's cost grows with every pixel each face covers."""
+        """The floor's visual as (centre, half size) rectangles: the square less what the scenario
+        camera sees, which it paints in the floor colour itself (`hil.sim.camera.FLOOR_RGBA`). A window
+        or an oblique picture needs `whole_floor`; the camera's images are the same either way."""
         h = _FLOOR_HALF_M
-        x0, x1, y0, y1 = belt_footprint_xy_m(self.scenario)
-        cam_x, cam_y, cam_z = (float(v) for v in mm_to_m(np.asarray(self.scenario.camera.position_mm)))
-        top_z_m = float(mm_to_m(self.scenario.conveyor.top_z_mm))
-        if not (x0 < cam_x < x1 and y0 < cam_y < y1 and cam_z > top_z_m):
+        if self.whole_floor:
             return [((0.0, 0.0), (h, h))]
+        x0, x1, y0, y1 = Camera(self.scenario.camera).floor_footprint_xy_m()
         x0, x1, y0, y1 = max(x0, -h), min(x1, h), max(y0, -h), min(y1, h)
         rectangles = [(-h, x0, -h, h), (x1, h, -h, h), (x0, x1, -h, y0), (x0, x1, y1, h)]
         return [(((a + b) / 2.0, (c + d) / 2.0), ((b - a) / 2.0, (d - c) / 2.0))
