@@ -611,7 +611,9 @@ def frame_problem(image: np.ndarray) -> str | None:
     """"camera_blackout" for a dark frame, "camera_overexposure" for a saturated one, None for a usable one."""
     if float(image.mean()) < DARK_MEAN_GREY:
         return "camera_blackout"
-    if float((image.min(axis=2) >= 250).mean()) > SATURATED_FRACTION:
+    # Channel by channel: numpy's min over a length-3 last axis is ~30x slower.
+    darkest = np.minimum(np.minimum(image[:, :, 0], image[:, :, 1]), image[:, :, 2])
+    if float((darkest >= 250).mean()) > SATURATED_FRACTION:
         return "camera_overexposure"
     return None
 

@@ -8,7 +8,6 @@ from hil.cli.common import EXIT_OK, add_json_option, console, fail, round_mm, wr
 from hil.cli.kinematics_args import add_urdf_option, geometry_from_args
 from hil.config import load_scenario
 from hil.kinematics import sample_workspace, workspace_stats
-from hil.plots import workspace_png
 from hil.planning.pallet import pallet_cells
 from hil.units import m_to_mm
 
@@ -59,6 +58,8 @@ def run(args) -> int:
     console.print(f"x: {data['x_range_mm'][0]:.1f} .. {data['x_range_mm'][1]:.1f} mm, "
                   f"y: {data['y_range_mm'][0]:.1f} .. {data['y_range_mm'][1]:.1f} mm")
     if args.png:
+        from hil.plots import workspace_png  # matplotlib: only when a plot is asked for
+
         workspace_png(
             args.png,
             m_to_mm(points),

@@ -58,10 +58,14 @@ class Imaging:
     def expose(self, rgb: np.ndarray, rng: np.random.Generator, *, exposure_gain: float | None = None) -> np.ndarray:
         """Exposure gain, Gaussian sensor noise (grey levels) and quantisation to uint8."""
         gain = self.config.exposure_gain if exposure_gain is None else exposure_gain
-        signal = rgb.astype(np.float32) * np.float32(gain)
+        signal = rgb.astype(np.float32)
+        signal *= np.float32(gain)
         if self.config.noise_std > 0:
-            signal += rng.standard_normal(signal.shape, dtype=np.float32) * np.float32(self.config.noise_std)
-        return np.clip(np.rint(signal), 0, 255).astype(np.uint8)
+            noise = rng.standard_normal(signal.shape, dtype=np.float32)
+            noise *= np.float32(self.config.noise_std)
+            signal += noise
+        np.rint(signal, out=signal)
+        return np.clip(signal, 0, 255, out=signal).astype(np.uint8)
 
     def compress(self, rgb: np.ndarray) -> np.ndarray:
         """A JPEG round trip at the camera's quality setting."""
