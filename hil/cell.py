@@ -423,7 +423,8 @@ class CellRun:
         if (box > self.scenario.boxes.count or not self._eye.ready or t_s < self._camera_retry_s
                 or not self._arm_clear_of_camera()):
             return None
-        image = self._rig.capture(self.world.client, self._rng)
+        backdrop = self.world.camera_backdrop(self._rig.camera)
+        image = self._rig.capture(self.world.client, self._rng, backdrop=backdrop)
         if not self._frame_usable(box, image):
             return None
         blobs = [b for b in detect(image, self.scenario.vision) if b.accepted]

@@ -50,3 +50,24 @@ def test_the_whole_floor_is_drawn_on_request_and_the_camera_image_is_the_same(sc
         frame = camera.render(drawn.client)
         assert (frame.seg == drawn.floor_id).mean() > 0.3
         assert np.array_equal(frame.rgb, camera.render(painted.client).rgb)
+
+
+def test_drawing_over_the_still_backdrop_gives_the_image_of_one_whole_drawing(scenario):
+    # The arm reaches into the view over the belt and the end stop, so moving bodies hide still ones
+    # and the other way round.
+    from hil.kinematics import inverse, load_geometry
+
+    camera = Camera(scenario.camera)
+    with World(scenario, np.random.default_rng(0)) as world:
+        world.step_for(3.0)  # the first boxes are on the belt
+        x, y = world.conveyor.pick_xy_m
+        arm_q = inverse(load_geometry(scenario.robot.urdf), x - 0.04, y + 0.03, 0.3, "right")
+        world.robot.reset(np.concatenate([[world.conveyor.top_z_m + 0.03], arm_q]))
+        backdrop = world.camera_backdrop(camera)
+        assert world.camera_backdrop(camera) is backdrop
+        layered = camera.render(world.client, backdrop=backdrop)
+        whole = camera.render(world.client)
+        assert {world.robot.body_id, world.conveyor.body_id, world.boxes[0].body_id} <= set(np.unique(whole.seg))
+        assert np.array_equal(layered.seg, whole.seg)
+        assert np.array_equal(layered.rgb, whole.rgb)
+        assert np.array_equal(camera.render(world.client).rgb, whole.rgb)  # the still bodies are drawn again

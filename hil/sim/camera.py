@@ -10,6 +10,8 @@ and JPEG are applied afterwards by `hil.vision.imaging`.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,6 +61,44 @@ class Frame:
 
     rgb: np.ndarray
     seg: np.ndarray
+
+
+@dataclass(frozen=True)
+class Backdrop:
+    """Bodies that never move, drawn once: their visual shapes (body, link, shape, colour) and the
+    drawing (RGB, depth buffer, segmentation mask). A frame then draws only the other bodies and
+    keeps the nearer surface per pixel -- TinyRenderer's cost grows with every pixel a face covers,
+    and the still belt and pallet cover much of the view."""
+
+    shapes: tuple[tuple[int, int, int, tuple[float, ...]], ...]
+    rgb: np.ndarray
+    depth: np.ndarray
+    seg: np.ndarray
+
+
+def _visible_shapes(client: Client, body_ids) -> tuple[tuple[int, int, int, tuple[float, ...]], ...]:
+    """(body, link, shape index within the link, rgba) of every drawn visual shape of the bodies."""
+    shapes = []
+    for body in body_ids:
+        per_link: dict[int, int] = {}
+        for row in p.getVisualShapeData(body, physicsClientId=client.id):
+            link, rgba = row[1], tuple(row[7])
+            index = per_link[link] = per_link.get(link, -1) + 1
+            if rgba[3] > 0.0:
+                shapes.append((body, link, index, rgba))
+    return tuple(shapes)
+
+
+@contextmanager
+def _hidden(client: Client, shapes) -> Iterator[None]:
+    """Shapes made fully transparent (TinyRenderer skips them) for the duration of the block."""
+    for body, link, index, _ in shapes:
+        p.changeVisualShape(body, link, shapeIndex=index, rgbaColor=(0, 0, 0, 0), physicsClientId=client.id)
+    try:
+        yield
+    finally:
+        for body, link, index, rgba in shapes:
+            p.changeVisualShape(body, link, shapeIndex=index, rgbaColor=rgba, physicsClientId=client.id)
 
 
 def intrinsics_from_config(camera: CameraConfig) -> Intrinsics:
@@ -124,10 +164,37 @@ class Camera:
         scale = (plane_z_m - origin[2]) / rays_in_world[:, 2]
         return origin + rays_in_world * scale[:, None]
 
-    def render(self, client: Client) -> Frame:
-        """Render the client's scene headless (TinyRenderer): RGB and segmentation mask."""
+    def render(self, client: Client, *, backdrop: Backdrop | None = None) -> Frame:
+        """Render the client's scene headless (TinyRenderer): RGB and segmentation mask. With a
+        `backdrop` (from `backdrop()`), only the bodies it does not hold are drawn, over it."""
+        if backdrop is None:
+            rgb, _, seg = self._draw(client)
+            self._paint_floor(rgb, seg)
+            return Frame(rgb=rgb, seg=seg)
+        with _hidden(client, backdrop.shapes):
+            rgb, depth, seg = self._draw(client)
+        # Per pixel the nearer surface wins, as it does inside one drawing: the result is exact.
+        nearer = np.flatnonzero(depth < backdrop.depth)
+        out_rgb, out_seg = backdrop.rgb.copy(), backdrop.seg.copy()
+        out_rgb.reshape(-1, 3)[nearer] = rgb.reshape(-1, 3)[nearer]
+        out_seg.reshape(-1)[nearer] = seg.reshape(-1)[nearer]
+        return Frame(rgb=out_rgb, seg=out_seg)
+
+    def backdrop(self, client: Client, body_ids: Sequence[int]) -> Backdrop:
+        """The bodies that never move drawn alone, once, for `render(backdrop=...)`."""
+        cid = client.id
+        others = [p.getBodyUniqueId(i, physicsClientId=cid) for i in range(p.getNumBodies(physicsClientId=cid))]
+        with _hidden(client, _visible_shapes(client, [b for b in others if b not in body_ids])):
+            rgb, depth, seg = self._draw(client)
+        self._paint_floor(rgb, seg)
+        return Backdrop(shapes=_visible_shapes(client, body_ids), rgb=rgb, depth=depth, seg=seg)
+
+    def _paint_floor(self, rgb: np.ndarray, seg: np.ndarray) -> None:
+        np.copyto(rgb, self._floor_rgb, where=(seg < 0)[:, :, None])
+
+    def _draw(self, client: Client) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         width, height = self.config.width_px, self.config.height_px
-        _, _, rgba, _, seg = p.getCameraImage(
+        _, _, rgba, depth, seg = p.getCameraImage(
             width,
             height,
             viewMatrix=self._view,
@@ -141,9 +208,8 @@ class Camera:
             physicsClientId=client.id,
         )
         rgb = np.ascontiguousarray(np.reshape(rgba, (height, width, 4))[:, :, :3], dtype=np.uint8)
-        mask = np.reshape(seg, (height, width)).astype(np.int32, copy=False)
-        np.copyto(rgb, self._floor_rgb, where=(mask < 0)[:, :, None])
-        return Frame(rgb=rgb, seg=mask)
+        return (rgb, np.reshape(depth, (height, width)),
+                np.reshape(seg, (height, width)).astype(np.int32, copy=False))
 
     def floor_footprint_xy_m(self, margin_m: float = 0.01) -> tuple[float, float, float, float]:
         """(x_min, x_max, y_min, y_max) of the floor (z = 0) the image can show, widened by `margin_m`."""

@@ -19,7 +19,7 @@ from hil.config import Scenario
 from hil.sim.bodies import Client, create_box
 from hil.sim.boxes import Box, BoxState
 from hil.sim.collisions import CollisionMonitor
-from hil.sim.camera import FLOOR_RGBA, Camera
+from hil.sim.camera import FLOOR_RGBA, Backdrop, Camera
 from hil.sim.conveyor import Conveyor, FeedItem, Feeder, check_feeder_fits, plan_feed
 from hil.sim.events import Event, EventLog
 from hil.sim.pose import Pose
@@ -50,6 +50,8 @@ class World:
         self._boxes_made = 0
         self._sleep_disabled: set[int] = set()
         self._step_hooks: list[Callable[[], None]] = []
+        self._backdrops: dict[tuple, Backdrop] = {}
+        self.gui = gui
         self.whole_floor = gui if whole_floor is None else whole_floor
         self.client = Client.connect(gui=gui)
         try:
@@ -260,6 +262,19 @@ class World:
     def _keep_awake(self, box: Box, position_m) -> bool:
         """Boxes the resting rule leaves alone: held, sleep disabled, or on the belt (it drives them)."""
         return box == self.suction.held_box or box.body_id in self._sleep_disabled or self.conveyor.over_belt(position_m)
+
+    # ------------------------------------------------------------ camera
+
+    def camera_backdrop(self, camera: Camera) -> Backdrop | None:
+        """The still part of the cell (floor, pallet, conveyor -- its moving belt link is not drawn)
+        as `camera` sees it, drawn on the first call: pass it to `Camera.render`. None with a window,
+        where hiding the still bodies for each frame would make them blink."""
+        if self.gui:
+            return None
+        key = (tuple(camera.world_from_camera.ravel()), camera.intrinsics)
+        if key not in self._backdrops:
+            self._backdrops[key] = camera.backdrop(self.client, (self.floor_id, self.pallet_id, self.conveyor.body_id))
+        return self._backdrops[key]
 
     # ------------------------------------------------------------ events and names
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from hil.config import CameraConfig
 from hil.sim.bodies import Client
-from hil.sim.camera import Camera, Frame
+from hil.sim.camera import Backdrop, Camera, Frame
 from hil.vision.imaging import Imaging
 
 
@@ -25,13 +25,15 @@ class CameraRig:
         self.exposure_gain: float | None = None
         self.shift_u_px = 0.0
 
-    def render(self, client: Client) -> Frame:
+    def render(self, client: Client, *, backdrop: Backdrop | None = None) -> Frame:
         """The ideal frame (RGB and segmentation mask): ground truth, for evaluation only."""
-        return self.camera.render(client)
+        return self.camera.render(client, backdrop=backdrop)
 
-    def capture(self, client: Client, rng: np.random.Generator, *, exposure_gain: float | None = None) -> np.ndarray:
-        """The image the detector gets (RGB uint8, H x W x 3), noise drawn from `rng`."""
-        rgb = self.render(client).rgb
+    def capture(self, client: Client, rng: np.random.Generator, *, exposure_gain: float | None = None,
+                backdrop: Backdrop | None = None) -> np.ndarray:
+        """The image the detector gets (RGB uint8, H x W x 3), noise drawn from `rng`; a `backdrop`
+        of the scene's still bodies saves drawing them (the image is the same)."""
+        rgb = self.render(client, backdrop=backdrop).rgb
         if self.blackout:
             rgb = np.zeros_like(rgb)
         elif self.shift_u_px:
