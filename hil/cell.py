@@ -580,9 +580,7 @@ class CellRun:
         times_s, phase_t_s = self._sample_times
         if not times_s:
             return
-        q, qd, qdd, jerk = phase.evaluate(np.asarray(phase_t_s))
-        for row, t_s in enumerate(times_s):
-            self.recorder.joint_state(t_s, q[row], qd[row], qdd[row], jerk[row])
+        self.recorder.joint_states(times_s, *phase.evaluate(np.asarray(phase_t_s)))
 
     def _record_boxes(self, t_s: float) -> None:
         states = self.world.box_states()

@@ -212,8 +212,8 @@ class Recorder:
         self._exits = ExitStack()
         self._last_t_s = 0.0
         self._flushed_t_s = 0.0
-        self._joint_times_s: list[float] = []
-        self._joint_rows: list[np.ndarray] = []
+        self._joint_times_s: list[np.ndarray] = []
+        self._joint_rows: list[np.ndarray] = []  # each samples x quantity x axis
         self._robot_bucket: int | None = None
         self._robot_unsent: tuple[np.ndarray, np.ndarray] | None = None
         self._box_times_s: list[float] = []
@@ -295,9 +295,16 @@ class Recorder:
 
     def joint_state(self, t_s: float, position, velocity, acceleration, jerk) -> None:
         """One sample of the four axes (z, j1, j2, j3): z in m, m/s, ...; revolute joints in rad, rad/s, ..."""
-        self._joint_times_s.append(t_s)
-        self._joint_rows.append(np.array((position, velocity, acceleration, jerk), dtype=np.float64))
-        self._advance(t_s)
+        self.joint_states([t_s], *(np.reshape(v, (1, 4)) for v in (position, velocity, acceleration, jerk)))
+
+    def joint_states(self, times_s, positions, velocities, accelerations, jerks) -> None:
+        """Samples of the four axes at once: times (N), and N x 4 arrays in the units of `joint_state`."""
+        times = np.asarray(times_s, dtype=np.float64)
+        if not len(times):
+            return
+        self._joint_times_s.append(times)
+        self._joint_rows.append(np.stack([positions, velocities, accelerations, jerks], axis=1).astype(np.float64))
+        self._advance(float(times[-1]))
 
     def boxes(self, t_s: float, *, centres_m, quaternions_xyzw, sizes_m, colours, labels: Sequence[str]) -> None:
         """Every box's pose (N x 3 centres, N x 4 quaternions) with its size, colour (0-255) and label."""
@@ -484,8 +491,8 @@ class Recorder:
 
     def _flush_joints(self, *, final: bool) -> None:
         if self._joint_times_s:
-            times_s = np.asarray(self._joint_times_s)
-            rows = np.asarray(self._joint_rows)  # samples x quantity x axis
+            times_s = np.concatenate(self._joint_times_s)
+            rows = np.concatenate(self._joint_rows)
             self._joint_times_s, self._joint_rows = [], []
             index = [_time_column(times_s)]
             for a, axis in enumerate(JOINT_NAMES):
@@ -549,6 +556,9 @@ class NullRecorder:
         """Ignored."""
 
     def joint_state(self, t_s: float, position, velocity, acceleration, jerk) -> None:
+        """Ignored."""
+
+    def joint_states(self, times_s, positions, velocities, accelerations, jerks) -> None:
         """Ignored."""
 
     def boxes(self, t_s: float, *, centres_m, quaternions_xyzw, sizes_m, colours, labels) -> None:

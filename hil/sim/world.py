@@ -229,13 +229,12 @@ class World:
 
     @property
     def boxes(self) -> tuple[Box, ...]:
-        """Every box in the world, in creation order."""
-        return tuple(sorted(self._boxes.values(), key=lambda b: b.number))
+        """Every box in the world, in creation order (the dict keeps insertion order)."""
+        return tuple(self._boxes.values())
 
     def box_pose(self, box: Box) -> Pose:
         """Ground-truth pose of a box's centre."""
-        position, orientation = p.getBasePositionAndOrientation(box.body_id, physicsClientId=self.client.id)
-        return Pose(tuple(position), tuple(orientation))
+        return Pose(*p.getBasePositionAndOrientation(box.body_id, physicsClientId=self.client.id))
 
     def box_velocity(self, box: Box) -> tuple[np.ndarray, np.ndarray]:
         """Ground-truth linear (m/s) and angular (rad/s) velocity of a box."""
@@ -245,7 +244,7 @@ class World:
     def box_states(self) -> tuple[BoxState, ...]:
         """Ground truth of every box: identity, colour, size, pose and whether the cup holds it."""
         held = self.suction.held_box
-        return tuple(BoxState(box, self.box_pose(box), box == held) for box in self.boxes)
+        return tuple(BoxState(box, self.box_pose(box), box is held) for box in self._boxes.values())
 
     def allow_sleep(self, boxes: Iterable[Box], allowed: bool) -> None:
         """Let resting boxes sleep (fast) or keep them awake and simulated every step (exact creep)."""
@@ -261,7 +260,7 @@ class World:
 
     def _keep_awake(self, box: Box, position_m) -> bool:
         """Boxes the resting rule leaves alone: held, sleep disabled, or on the belt (it drives them)."""
-        return box == self.suction.held_box or box.body_id in self._sleep_disabled or self.conveyor.over_belt(position_m)
+        return box is self.suction.held_box or box.body_id in self._sleep_disabled or self.conveyor.over_belt(position_m)
 
     # ------------------------------------------------------------ camera
 
