@@ -69,14 +69,14 @@ def execute_run(
     wall_start = time.perf_counter()
     world_rng, camera_rng, calibration_rng = np.random.default_rng(scenario.seed).spawn(3)
     path = default_recording_path(scenario.name) if record is True else (record or None)
-    calibration = scenario_calibration(scenario, calibration_rng)
+    rig = CameraRig(scenario.camera)
+    calibration = scenario_calibration(scenario, calibration_rng, rig=rig)
     with ExitStack() as stack:
         stack.enter_context(sigterm_raises())
         recorder = stack.enter_context(open_recorder(path, scenario, seed=scenario.seed, backend=scenario.backend.kind))
         backend = open_backend(scenario, world_rng, recorder, gui=gui, allow_hardware=allow_hardware)
         stack.callback(backend.close)
         stack.callback(_stop_quietly, backend)  # runs before close: never leave an axis moving
-        rig = CameraRig(scenario.camera)
         FaultInjector.attach(scenario, backend, rig)
         cell = CellRun(scenario, backend.world, backend, calibration, camera_rng, recorder=recorder, blend=blend,
                        on_progress=on_progress, rig=rig)

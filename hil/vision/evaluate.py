@@ -127,20 +127,21 @@ def calibrate(scenario: Scenario, rng: np.random.Generator, *, model: Model | No
     )
 
 
-def plate_calibration(scenario: Scenario, rng: np.random.Generator) -> Calibration:
+def plate_calibration(scenario: Scenario, rng: np.random.Generator, *, rig: CameraRig | None = None) -> Calibration:
     """Fit the scenario's model to the rendered plate only (no test boxes): what a cell does at start-up."""
     client = Client.connect()
     try:
-        pairs, plate = _plate_pairs(scenario, CameraRig(scenario.camera), client, rng)
+        pairs, plate = _plate_pairs(scenario, rig or CameraRig(scenario.camera), client, rng)
     finally:
         client.disconnect()
     return Calibration.fit(scenario.vision.calibration.model, pairs.pixels_px, pairs.world_mm, plane_z_m=plate.plane_z_m)
 
 
-def scenario_calibration(scenario: Scenario, rng: np.random.Generator) -> Calibration:
-    """The map the cell uses: `vision.calibration.file` when the scenario names one, else a fresh plate fit."""
+def scenario_calibration(scenario: Scenario, rng: np.random.Generator, *, rig: CameraRig | None = None) -> Calibration:
+    """The map the cell uses: `vision.calibration.file` when the scenario names one, else a fresh plate
+    fit (with `rig`, the cell's own camera, when given)."""
     path = scenario.vision.calibration.file
-    return Calibration.load(path) if path is not None else plate_calibration(scenario, rng)
+    return Calibration.load(path) if path is not None else plate_calibration(scenario, rng, rig=rig)
 
 
 def detect_circles(image: np.ndarray, scenario: Scenario, *, min_area_px: float) -> list[Blob]:
