@@ -27,6 +27,11 @@ START_TOL = 1e-6
 _TIME_EPS_S = 1e-12
 
 
+def _worst(measured: np.ndarray, planned: np.ndarray) -> np.ndarray:
+    """The largest tracking error per axis (zeros for no samples)."""
+    return np.abs(measured - planned).max(axis=0) if len(planned) else np.zeros(4)
+
+
 class SimBackend:
     """The `Backend` of the simulator: owns a `World` and steps it along each phase."""
 
@@ -62,22 +67,22 @@ class SimBackend:
         robot, started_s = self.world.robot, self.time_s
         first_s = self._dt_s - self._carry_s
         steps = max(int(np.floor((phase.duration_s - first_s) / self._dt_s + _TIME_EPS_S)) + 1, 0)
-        worst = np.zeros(4)
         times_s = first_s + np.arange(steps) * self._dt_s
         targets = phase.at_time(times_s)[0] if steps else np.zeros((0, 4))
+        measured = np.zeros_like(targets)
         for k, (t_s, q) in enumerate(zip(times_s, targets)):
             robot.set_targets(q)
             self.world.step()
-            measured = robot.joint_positions()
-            worst = np.maximum(worst, np.abs(measured - q))
+            measured[k] = robot.joint_positions()
             if on_sample is not None:
-                on_sample(TrackingSample(time_s=self.time_s, t_s=t_s, q_planned=q, q_measured=measured))
+                on_sample(TrackingSample(time_s=self.time_s, t_s=t_s, q_planned=q, q_measured=measured[k]))
             if self._stop_requested:
                 self._hold_here()
-                return self._result(phase, started_s, worst, k + 1, fault="stopped on request")
+                return self._result(phase, started_s, _worst(measured[:k + 1], targets[:k + 1]), k + 1,
+                                    fault="stopped on request")
         self._carry_s = phase.duration_s - (first_s + (steps - 1) * self._dt_s)
         self._commanded = phase.end
-        return self._result(phase, started_s, worst, steps)
+        return self._result(phase, started_s, _worst(measured, targets), steps)
 
     def _check_start(self, phase: PhaseProfile) -> None:
         offset = np.abs(phase.start.q - self._commanded.q)

@@ -72,7 +72,7 @@ class Robot:
             self.body_id,
             self.joint_indices,
             p.POSITION_CONTROL,
-            targetPositions=[float(q) for q in q_m_rad],
+            targetPositions=np.asarray(q_m_rad, dtype=float).tolist(),
             targetVelocities=velocities,
             positionGains=[self.position_gain] * 4,
             velocityGains=[self.velocity_gain] * 4,
