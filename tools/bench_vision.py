@@ -1,5 +1,8 @@
 """Vision timing per frame at the scenario resolution: render, imaging chain, detection, plate calibration.
 
+The render of a frame of the cell (belt, pallet, boxes at the end stop) is timed twice: drawing the
+whole scene, and drawing only what moves over the world's backdrop of still bodies (what a run does).
+
     python tools/bench_vision.py [SCENARIO] [--frames N]
 """
 
@@ -14,6 +17,7 @@ import numpy as np
 from hil.config import load_scenario
 from hil.sim import calibration_scene as scene
 from hil.sim.bodies import Client
+from hil.sim.world import World
 from hil.vision.detect import detect
 from hil.vision.evaluate import calibrate
 from hil.vision.rig import CameraRig
@@ -51,6 +55,7 @@ def main(argv: list[str] | None = None) -> int:
             scene.remove_bodies(client, [b.body for b in boxes])
     finally:
         client.disconnect()
+    whole_s, layered_s = _cell_frames(scenario, rig, args.frames)
     start = time.perf_counter()
     calibrate(scenario, np.random.default_rng(scenario.seed))
     calibrate_s = time.perf_counter() - start
@@ -58,10 +63,26 @@ def main(argv: list[str] | None = None) -> int:
     size = f"{camera.width_px}x{camera.height_px}"
     print(f"frames: {args.frames} at {size}, {blobs} blobs detected ({scenario.vision.method})")
     print(f"render (TinyRenderer):         {_median_ms(render_s):7.1f} ms/frame")
+    print(f"cell frame, whole scene drawn: {_median_ms(whole_s):7.1f} ms/frame")
+    print(f"cell frame over the backdrop:  {_median_ms(layered_s):7.1f} ms/frame")
     print(f"imaging (lens, noise, JPEG):   {_median_ms(imaging_s):7.1f} ms/frame")
     print(f"detection:                     {_median_ms(detect_s):7.1f} ms/frame")
     print(f"calibrate (plate + {scenario.vision.calibration.test_points} test boxes): {calibrate_s:7.2f} s")
     return 0
+
+
+def _cell_frames(scenario, rig: CameraRig, frames: int) -> tuple[list[float], list[float]]:
+    """Render times of the cell's camera frame, whole and over the backdrop (boxes at the end stop)."""
+    with World(scenario, np.random.default_rng(scenario.seed)) as world:
+        world.step_for(3.0)
+        backdrop = world.camera_backdrop(rig.camera)
+        timings: tuple[list[float], list[float]] = ([], [])
+        for _ in range(frames):
+            for samples, layer in zip(timings, (None, backdrop)):
+                start = time.perf_counter()
+                rig.render(world.client, backdrop=layer)
+                samples.append(time.perf_counter() - start)
+    return timings
 
 
 if __name__ == "__main__":
