@@ -30,3 +30,11 @@ def test_bench_run_puts_the_original_functions_back_after_the_run():
     with bench.timed_parts(bench.PartClock()):
         pass
     assert [getattr(owner, name) for owner, name, _ in bench._targets()] == before
+
+
+def test_bench_run_repeated_reports_every_run_and_the_best_factor(capsys):
+    assert _bench().main(["smoke", "--boxes", "1", "--no-record", "--repeat", "2"]) == 0
+    out = capsys.readouterr().out
+    runs_line = next(line for line in out.splitlines() if line.startswith("runs:"))
+    assert runs_line.count(",") == 1 and "best real-time factor" in runs_line
+    assert "recording size:    none" in out

@@ -9,7 +9,7 @@ exclusive: a part called inside another counts once, in the inner part. "other" 
 (planning, profile evaluation, the backend's loop, start-up). On a shared machine the wall time
 includes waiting for a core; the process CPU time printed beside it does not.
 
-    python tools/bench_run.py [SCENARIO] [--boxes N] [--seed N] [--no-record] [--out PATH]
+    python tools/bench_run.py [SCENARIO] [--boxes N] [--seed N] [--no-record] [--out PATH] [--repeat N]
 """
 
 from __future__ import annotations
@@ -89,32 +89,32 @@ def timed_parts(clock: PartClock):
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the scenario once and print wall time, simulated time, real-time factor, size and breakdown."""
+    """Run the scenario (N times) and print wall time, simulated time, real-time factor, size and breakdown."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("scenario", nargs="?", default="default", help="scenario file or bundled name")
     parser.add_argument("--boxes", type=int, help="place only the first N boxes")
     parser.add_argument("--seed", type=int, help="override the scenario seed")
     parser.add_argument("--no-record", action="store_true", help="run without a recording")
     parser.add_argument("--out", type=Path, help="keep the recording here (default: a temporary file)")
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="run N times and report the median and best (a shared machine's load varies)")
     args = parser.parse_args(argv)
     scenario = load_scenario(args.scenario)
     updates = {key: value for key, value in (("boxes.count", args.boxes), ("seed", args.seed)) if value is not None}
     scenario = scenario.with_updates(updates) if updates else scenario
 
-    with tempfile.TemporaryDirectory() as tmp, ExitStack() as stack:
-        path = None if args.no_record else (args.out or Path(tmp) / "bench_run.rrd")
-        clock = stack.enter_context(timed_parts(PartClock()))
-        start, cpu_start = time.perf_counter(), time.process_time()
-        report = hil.runner.execute_run(scenario, record=path)
-        wall_s, cpu_s = time.perf_counter() - start, time.process_time() - cpu_start
-        size_mb = None if path is None else path.stat().st_size / 1e6
-
+    runs = [_timed_run(scenario, record=not args.no_record, out=args.out) for _ in range(max(args.repeat, 1))]
+    report, clock, wall_s, cpu_s, size_mb = sorted(runs, key=lambda run: run[2])[len(runs) // 2]
     data = report.to_json()
     cycle = data["cycle_time_s"]
-    clock.seconds["other"] = wall_s - sum(clock.seconds[p] for p in PARTS if p != "other")
     print(f"scenario {scenario.name}, seed {scenario.seed}: {report.boxes_placed}/{report.boxes_requested} boxes placed, "
           f"stack {'valid' if report.stack_valid else 'INVALID'}, {len(report.faults)} fault(s)")
     print(f"cycle time:        mean {_s(cycle['mean'])}, max {_s(cycle['max'])}")
+    if len(runs) > 1:
+        walls = ", ".join(f"{run[2]:.2f}" for run in runs)
+        best = min(run[2] for run in runs)
+        print(f"runs:              {len(runs)} (wall {walls} s); best real-time factor {report.sim_time_s / best:.2f}")
+        print("the median run:")
     print(f"wall time:         {wall_s:7.2f} s  (process CPU {cpu_s:.2f} s)")
     print(f"simulated time:    {report.sim_time_s:7.2f} s")
     print(f"real-time factor:  {report.sim_time_s / wall_s:7.2f}")
@@ -124,6 +124,19 @@ def main(argv: list[str] | None = None) -> int:
         calls = "" if part == "other" else f"  ({clock.calls[part]} calls)"
         print(f"  {part:<12} {seconds:7.2f} s  {100.0 * seconds / wall_s:5.1f} %{calls}")
     return 0
+
+
+def _timed_run(scenario, *, record: bool, out: Path | None):
+    """One run with its parts timed: (report, clock, wall s, process CPU s, recording MB or None)."""
+    with tempfile.TemporaryDirectory() as tmp, ExitStack() as stack:
+        path = None if not record else (out or Path(tmp) / "bench_run.rrd")
+        clock = stack.enter_context(timed_parts(PartClock()))
+        start, cpu_start = time.perf_counter(), time.process_time()
+        report = hil.runner.execute_run(scenario, record=path)
+        wall_s, cpu_s = time.perf_counter() - start, time.process_time() - cpu_start
+        size_mb = None if path is None else path.stat().st_size / 1e6
+    clock.seconds["other"] = wall_s - sum(clock.seconds[p] for p in PARTS if p != "other")
+    return report, clock, wall_s, cpu_s, size_mb
 
 
 def _s(value: float | None) -> str:

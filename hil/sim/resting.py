@@ -64,8 +64,12 @@ class RestingBoxes:
 
     def _is_still(self, box: Box) -> bool:
         cid = self._client.id
-        position, _ = p.getBasePositionAndOrientation(box.body_id, physicsClientId=cid)
-        if self._left_alone(box, position):
-            return False
         linear, angular = p.getBaseVelocity(box.body_id, physicsClientId=cid)
-        return math.hypot(*linear) <= self.speed_m_s and math.hypot(*angular) <= self.spin_rad_s
+        if box.body_id in self._put_to_sleep and not any(linear) and not any(angular):
+            # Still asleep (a sleeping body's velocities read exactly zero): nothing has touched it,
+            # since holding it, disabling its sleep or a nearby body would have woken it.
+            return True
+        if math.hypot(*linear) > self.speed_m_s or math.hypot(*angular) > self.spin_rad_s:
+            return False
+        position, _ = p.getBasePositionAndOrientation(box.body_id, physicsClientId=cid)
+        return not self._left_alone(box, position)
