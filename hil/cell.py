@@ -264,14 +264,15 @@ class CellRun:
         return phase.end
 
     def _rehome(self, slot: int, box: int) -> AxisState:
-        """After a lost box: valve off, back home from where the arm stopped, then wait for the next box."""
+        """After a lost box: valve off, straight up if the arm stopped low, back home, then wait for the next box."""
         self.backend.set_vacuum(False)
         here = AxisState.at_rest(self.backend.joint_state().q)
-        phase = self._plan(lambda: self._planner.plan_return(slot, here, None), box)
-        self._run_phase(phase, box)
+        phases = self._plan(lambda: self._planner.plan_rehome(slot, here), box)
+        for phase in phases:
+            self._run_phase(phase, box)
         if self._next is None:
             self._next = self._wait_for_box()
-        return phase.end
+        return phases[-1].end
 
     def _plan(self, make, box: int):
         try:

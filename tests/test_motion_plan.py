@@ -9,7 +9,7 @@ from hil.kinematics import forward
 from hil.planning.grasp import PickPose
 from hil.planning.limits import axis_limits
 from hil.planning.plan import MotionPlanner, nominal_pick, plan_scenario
-from hil.planning.profiles import DWELL_PHASES, HORIZONTAL_PHASES, PHASE_NAMES, VERTICAL_PHASES
+from hil.planning.profiles import DWELL_PHASES, HORIZONTAL_PHASES, PHASE_NAMES, VERTICAL_PHASES, AxisState
 
 # Relative slack on the velocity, acceleration and jerk limits (ruckig meets them to rounding).
 LIMIT_RTOL = 1e-6
@@ -161,3 +161,35 @@ def test_a_return_replanned_for_a_measured_next_box_leads_into_its_plan(default_
     place_yaw = forward(geometry, second.phase("release").start.q[1:])[2]
     offset = np.angle(np.exp(1j * (place_yaw - second.cell.box_yaw_rad - (grasp_yaw - measured.box_yaw_rad))))
     assert min(abs(offset), abs(abs(offset) - np.pi)) <= 1e-9  # the box keeps its yaw offset to the tool
+
+
+def _stopped_in(phase, fraction):
+    """Where the arm stands after stopping `fraction` of the way through a phase."""
+    return AxisState.at_rest(phase.at_time(np.array([fraction * phase.duration_s]))[0][0])
+
+
+def test_a_rehome_from_low_over_the_stack_retreats_straight_up_before_the_return(default_scenario):
+    planner = MotionPlanner(default_scenario)
+    nominal = nominal_pick(default_scenario)
+    state = planner.home_state()
+    for box in (1, 2):
+        plan = planner.plan_box(box, state, nominal, nominal)
+        state = plan.phases[-1].end
+    third = planner.plan_box(3, state, nominal)
+    stopped = _stopped_in(third.phase("descend_place"), 0.8)  # a box lost near the end of its descent
+    with pytest.raises(PlanningError, match="below the clearance height"):
+        planner.plan_return(3, stopped, None)  # sideways from there sweeps through the clearance
+    retreat, back = planner.plan_rehome(3, stopped)
+    assert (retreat.name, back.name) == ("retreat", "return")
+    lo, hi = retreat.position_range()
+    np.testing.assert_allclose([lo[1:], hi[1:]], [stopped.q[1:]] * 2, atol=1e-12)  # Z alone moves
+    assert retreat.end.q[0] > stopped.q[0] and back.start.q == pytest.approx(retreat.end.q)
+    np.testing.assert_allclose(back.end.q, planner.home_state().q, atol=1e-9)
+
+
+def test_a_rehome_from_the_travel_height_is_the_return_alone(default_scenario):
+    planner = MotionPlanner(default_scenario)
+    nominal = nominal_pick(default_scenario)
+    first = planner.plan_box(1, planner.home_state(), nominal, nominal)
+    stopped = _stopped_in(first.phase("transfer"), 0.5)
+    assert [p.name for p in planner.plan_rehome(1, stopped)] == ["return"]

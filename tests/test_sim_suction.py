@@ -194,6 +194,19 @@ def test_after_a_broken_grip_the_cup_seals_again_only_once_the_valve_was_closed(
         assert world.suction.held_box is not None
 
 
+def test_a_leak_while_the_valve_is_already_closed_does_not_stop_the_next_seal(scenario):
+    with World(scenario, np.random.default_rng(0), feeder=False) as world:
+        box = _grasp(world)
+        world.suction.set_valve(False)  # the release is pending for release_time_s
+        world.suction.vent()
+        assert world.suction.held_box is None
+        world.robot.reset(_q(world, *PICK_XY, BOX_TOP_Z + 0.0005))
+        world.step_for(0.2)
+        world.suction.set_valve(True)
+        world.step()
+        assert world.suction.held_box == box
+
+
 def test_holding_limits_follow_from_cup_size_vacuum_and_friction():
     limits = HoldingLimits.from_config(SuctionConfig(cup_diameter_mm=20.0, vacuum_kpa=60.0, friction=0.5))
     pull = 60e3 * math.pi * 0.01**2

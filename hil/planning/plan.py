@@ -187,6 +187,18 @@ class MotionPlanner:
         """
         return self._return(box, start, next_pick)
 
+    def plan_rehome(self, box: int, start: AxisState) -> tuple[PhaseProfile, ...]:
+        """Home from wherever the arm stopped with box `box` lost: a `retreat` straight up to the
+        travel height first when it stopped below it (moving sideways there could hit the stack or
+        the belt), then the return."""
+        obstacles = self.obstacles
+        travel = self._z(max(obstacles.belt_clearance_z_m(carrying=False),
+                             obstacles.stack_clearance_z_m(self.stack_top_z_m(box), carrying=False)))
+        if start.q[0] >= travel - _CHECK_TOL:
+            return (self._return(box, start, None),)
+        above = AxisState.at_rest([travel, *start.q[1:]])
+        return self._vertical(box, "retreat", start, above, carrying=False), self._return(box, above, None)
+
     def _return(self, box: int, start: AxisState | _Handover, next_pick: PickPose | None) -> PhaseProfile:
         if next_pick is None:
             onward = self.home_state()

@@ -26,10 +26,13 @@ PhaseName = Literal[
     "release",
     "lift_place",
     "return",
+    "retreat",
 ]
-PHASE_NAMES: tuple[PhaseName, ...] = PhaseName.__args__
+# One box's phases in order; "retreat" (straight up from where the arm stopped) only precedes the
+# return home after a box was lost on the way.
+PHASE_NAMES: tuple[PhaseName, ...] = PhaseName.__args__[:-1]
 DWELL_PHASES: tuple[PhaseName, ...] = ("grasp", "release")
-VERTICAL_PHASES: tuple[PhaseName, ...] = ("descend_pick", "lift_pick", "descend_place", "lift_place")
+VERTICAL_PHASES: tuple[PhaseName, ...] = ("descend_pick", "lift_pick", "descend_place", "lift_place", "retreat")
 HORIZONTAL_PHASES: tuple[PhaseName, ...] = ("home_to_approach", "transfer", "return")
 AXES = 4
 # Knots closer than this are merged: ruckig reports zero-length profile sections.

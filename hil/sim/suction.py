@@ -192,7 +192,7 @@ class SuctionCup:
         if self._held is None:
             return
         box = self._detach()
-        self._broken = True
+        self._broken = self.valve_on  # latched until the valve closes; nothing to latch if it already has
         self._events.emit("vacuum_leak", f"box {box.number} lost: the vacuum leaked away", box=box.number)
 
     def _box_pose(self, box: Box) -> Pose:
@@ -272,7 +272,7 @@ class SuctionCup:
         if self._over_steps >= self.break_steps:
             load = self.load
             box = self._detach()
-            self._broken = True
+            self._broken = self.valve_on  # latched until the valve closes; nothing to latch if it already has
             self._events.emit(
                 "grip_broken",
                 f"box {box.number} lost: load {utilisation:.2f} x the holding limit (pull {load.pull_n:.2f} N, "
