@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -118,6 +118,23 @@ class Sighting:
     pick: PickPose
     error_xy_m: tuple[float, float]
     time_s: float
+
+
+@dataclass
+class _PhaseSamples:
+    """What the cell saw at each control sample of the running phase, recorded when the phase ends."""
+
+    times_s: list[float] = field(default_factory=list)
+    phase_t_s: list[float] = field(default_factory=list)
+    valve_open: list[bool] = field(default_factory=list)
+    switch_made: list[bool] = field(default_factory=list)
+
+    def add(self, t_s: float, phase_t_s: float, valve_open: bool, switch_made: bool) -> None:
+        """One sample: simulated time, time into the phase, vacuum valve and vacuum switch."""
+        self.times_s.append(t_s)
+        self.phase_t_s.append(phase_t_s)
+        self.valve_open.append(valve_open)
+        self.switch_made.append(switch_made)
 
 
 class PhotoEye:
@@ -210,7 +227,7 @@ class CellRun:
         self._turned_yaw_rad: float | None = None  # yaw of the last image of a turned box at the stop
         self._last_scene_s = -math.inf
         self._phase: PhaseProfile | None = None
-        self._sample_times: tuple[list[float], list[float]] = ([], [])
+        self._samples = _PhaseSamples()
         self._placements: list[Placement] = []
         self._release_times_s: list[float] = []
         self.report = RunReport(
@@ -290,7 +307,7 @@ class CellRun:
             self.backend.set_vacuum(True)
         elif phase.name == "release":
             self._release(cell)
-        self._sample_times = ([], [])
+        self._samples = _PhaseSamples()
         self._stop_cause, self._box_lost = None, False
         try:
             result = self.backend.execute(phase, on_sample=self._on_sample)
@@ -298,7 +315,7 @@ class CellRun:
             self._abort(box, "plc_comm_loss", f"{exc}; the PLC watchdog stops the axes, re-home before restarting",
                         stop=False)
         finally:
-            self._record_joint_series(phase)
+            self._record_samples(phase)
         if self._box_lost:
             raise _BoxLost()
         if self._stop_cause is not None:
@@ -317,10 +334,8 @@ class CellRun:
         self._update_signals()
         t_s = self.world.time_s
         self.report.control_samples += 1
-        self._sample_times[0].append(t_s)
-        self._sample_times[1].append(sample.t_s)
         switch_made = self.backend.vacuum_switch()
-        self.recorder.suction(t_s, valve_open=self.world.suction.valve_on, switch_made=switch_made)
+        self._samples.add(t_s, sample.t_s, self.world.suction.valve_on, switch_made)
         if t_s - self._last_scene_s >= SCENE_DT_S:
             self._record_boxes(t_s)
         if self._stop_cause is None and not self._box_lost:
@@ -576,12 +591,13 @@ class CellRun:
         self.recorder.camera_model(camera.world_from_camera, camera.intrinsics.matrix(),
                                    width_px=self.scenario.camera.width_px, height_px=self.scenario.camera.height_px)
 
-    def _record_joint_series(self, phase: PhaseProfile) -> None:
-        # Evaluated once per phase, vectorised: per-sample evaluation costs more than the physics.
-        times_s, phase_t_s = self._sample_times
-        if not times_s:
+    def _record_samples(self, phase: PhaseProfile) -> None:
+        # Once per phase, vectorised: per-sample evaluation and recording cost more than the physics.
+        samples = self._samples
+        if not samples.times_s:
             return
-        self.recorder.joint_states(times_s, *phase.evaluate(np.asarray(phase_t_s)))
+        self.recorder.joint_states(samples.times_s, *phase.evaluate(np.asarray(samples.phase_t_s)))
+        self.recorder.suction_series(samples.times_s, valve_open=samples.valve_open, switch_made=samples.switch_made)
 
     def _record_boxes(self, t_s: float) -> None:
         states = self.world.box_states()

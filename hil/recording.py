@@ -159,6 +159,18 @@ class _Step:
             self._store(t_s, value)
         self.value, self.last_t_s = value, t_s
 
+    def changes(self, times_s: Sequence[float], values: Sequence[float]) -> None:
+        """`change` for each of a batch of samples in time order; only the samples at a change cost."""
+        if not len(times_s):
+            return
+        steps = np.asarray(values, dtype=np.float64)
+        previous = np.concatenate(([np.nan if self.value is None else self.value], steps[:-1]))
+        for i in np.flatnonzero(steps != previous):  # NaN differs from everything: the first sample
+            if i > 0:
+                self.last_t_s = float(times_s[i - 1])
+            self.change(float(times_s[i]), float(steps[i]))
+        self.value, self.last_t_s = float(steps[-1]), float(times_s[-1])
+
     def finish(self) -> None:
         """Extend the line to the last call."""
         if self.value is not None:
@@ -323,6 +335,14 @@ class Recorder:
         self._valve.change(t_s, float(valve_open))
         self._switch.change(t_s, float(switch_made))
         self._advance(t_s)
+
+    def suction_series(self, times_s: Sequence[float], *, valve_open: Sequence[bool], switch_made: Sequence[bool]) -> None:
+        """`suction` for a batch of samples in time order (a phase's, say)."""
+        if not len(times_s):
+            return
+        self._valve.changes(times_s, valve_open)
+        self._switch.changes(times_s, switch_made)
+        self._advance(float(times_s[-1]))
 
     def modbus_request(self, t_s: float, kind: str, latency_s: float) -> None:
         """One Modbus request (e.g. `read_holding_registers`) and its round-trip time."""
@@ -559,6 +579,9 @@ class NullRecorder:
         """Ignored."""
 
     def joint_states(self, times_s, positions, velocities, accelerations, jerks) -> None:
+        """Ignored."""
+
+    def suction_series(self, times_s, *, valve_open, switch_made) -> None:
         """Ignored."""
 
     def boxes(self, t_s: float, *, centres_m, quaternions_xyzw, sizes_m, colours, labels) -> None:

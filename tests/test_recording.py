@@ -170,19 +170,39 @@ def test_events_are_in_time_order_with_faults_as_warnings_and_the_verdict_last(r
     assert events[-1]["time_s"] == pytest.approx(480 * DT_S, abs=1e-9)
 
 
-def test_suction_stores_only_the_changes_as_a_staircase(tmp_path, smoke):
-    path = tmp_path / "suction.rrd"
-    with Recorder(path, smoke, seed=0) as recorder:
-        for k in range(100):
-            recorder.suction(k * DT_S, valve_open=30 <= k < 60, switch_made=False)
+def _valve_series(path):
     values, times = [], []
     for chunk in RrdReader(path).stream():
         if chunk.entity_path == "/plots/suction/valve" and not chunk.is_static:
             batch = chunk.to_record_batch()
             values += [v[0] for v in batch.column("Scalars:scalars").to_pylist()]
             times += list(_times_ns(batch) / 1e9)
+    return values, times
+
+
+def test_suction_stores_only_the_changes_as_a_staircase(tmp_path, smoke):
+    path = tmp_path / "suction.rrd"
+    with Recorder(path, smoke, seed=0) as recorder:
+        for k in range(100):
+            recorder.suction(k * DT_S, valve_open=30 <= k < 60, switch_made=False)
+    values, times = _valve_series(path)
     assert values == [0.0, 0.0, 1.0, 1.0, 0.0, 0.0]
     assert times == pytest.approx([0.0, 29 * DT_S, 30 * DT_S, 59 * DT_S, 60 * DT_S, 99 * DT_S], abs=1e-9)
+
+
+def test_suction_in_batches_stores_the_same_staircase_as_sample_by_sample(tmp_path, smoke):
+    # Batches split right at a change and in between: the staircase must not notice.
+    valve = [30 <= k < 60 or k == 75 for k in range(100)]
+    with Recorder(tmp_path / "one.rrd", smoke, seed=0) as recorder:
+        for k in range(100):
+            recorder.suction(k * DT_S, valve_open=valve[k], switch_made=False)
+    with Recorder(tmp_path / "batches.rrd", smoke, seed=0) as recorder:
+        for lo, hi in ((0, 30), (30, 45), (45, 75), (75, 76), (76, 100)):
+            recorder.suction_series([k * DT_S for k in range(lo, hi)], valve_open=valve[lo:hi],
+                                    switch_made=[False] * (hi - lo))
+    one, batches = _valve_series(tmp_path / "one.rrd"), _valve_series(tmp_path / "batches.rrd")
+    assert one[0] == batches[0] == [0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0]
+    assert batches[1] == pytest.approx(one[1], abs=1e-12)
 
 
 def test_camera_frame_is_stored_as_jpeg_from_an_array_or_from_bytes(tmp_path, smoke):
