@@ -222,7 +222,8 @@ class Camera:
 
 def render_overview(client: Client, *, target_m, distance_m: float, yaw_deg: float, pitch_deg: float,
                     width_px: int = 960, height_px: int = 640, fov_deg: float = 40.0) -> np.ndarray:
-    """An oblique picture of the scene (RGB uint8) for documentation, from an orbit around `target_m`."""
+    """An oblique picture of the scene (RGB uint8) for documentation, from an orbit around `target_m`
+    (of a `World(..., whole_floor=True)`: a plain world leaves the floor under the camera undrawn)."""
     view = p.computeViewMatrixFromYawPitchRoll(target_m, distance_m, yaw_deg, pitch_deg, 0.0, 2,
                                                physicsClientId=client.id)
     projection = p.computeProjectionMatrixFOV(fov_deg, width_px / height_px, 0.05, 10.0, physicsClientId=client.id)
