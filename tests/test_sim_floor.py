@@ -1,4 +1,4 @@
-"""The camera paints the floor it sees instead of drawing it: the image is that of a whole floor."""
+"""The camera paints the floor it sees and draws the still cell once: each image equals the plainly drawn one."""
 
 import numpy as np
 import pybullet as p
