@@ -191,9 +191,7 @@ class MotionPlanner:
         """Home from wherever the arm stopped with box `box` lost: a `retreat` straight up to the
         travel height first when it stopped below it (moving sideways there could hit the stack or
         the belt), then the return."""
-        obstacles = self.obstacles
-        travel = self._z(max(obstacles.belt_clearance_z_m(carrying=False),
-                             obstacles.stack_clearance_z_m(self.stack_top_z_m(box), carrying=False)))
+        travel = self._travel_z(self.stack_top_z_m(box), carrying=False)
         if start.q[0] >= travel - _CHECK_TOL:
             return (self._return(box, start, None),)
         above = AxisState.at_rest([travel, *start.q[1:]])
@@ -213,6 +211,12 @@ class MotionPlanner:
 
     def _z(self, tool_z_m: float) -> float:
         return float(self.geometry.z_joint_for_tool_height(tool_z_m))
+
+    def _travel_z(self, stack_top_z_m: float, *, carrying: bool) -> float:
+        """The Z joint value that clears both the belt and a stack whose top is `stack_top_z_m`."""
+        obstacles = self.obstacles
+        return self._z(max(obstacles.belt_clearance_z_m(carrying=carrying),
+                           obstacles.stack_clearance_z_m(stack_top_z_m, carrying=carrying)))
 
     def _pick_entry(self, arm_q) -> _Handover:
         """Where a move towards the pick hands over to the descent."""
@@ -296,9 +300,7 @@ class MotionPlanner:
     def _horizontal(self, box: int, name: PhaseName, start: AxisState | _Handover, end: AxisState | _Handover, *,
                     carrying: bool, stack_top_z_m: float) -> PhaseProfile:
         """The arm's move with Z at the travel height in between; hand-overs raised if the clearance rule needs it."""
-        obstacles = self.obstacles
-        travel = self._z(max(obstacles.belt_clearance_z_m(carrying=carrying),
-                             obstacles.stack_clearance_z_m(stack_top_z_m, carrying=carrying)))
+        travel = self._travel_z(stack_top_z_m, carrying=carrying)
         for raised in (None, travel):
             s = start if isinstance(start, AxisState) else self._handover_state(start, 1.0, raised)
             e = end if isinstance(end, AxisState) else self._handover_state(end, -1.0, raised)
