@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -118,23 +118,6 @@ class Sighting:
     pick: PickPose
     error_xy_m: tuple[float, float]
     time_s: float
-
-
-@dataclass
-class _PhaseSamples:
-    """What the cell saw at each control sample of the running phase, recorded when the phase ends."""
-
-    times_s: list[float] = field(default_factory=list)
-    phase_t_s: list[float] = field(default_factory=list)
-    valve_open: list[bool] = field(default_factory=list)
-    switch_made: list[bool] = field(default_factory=list)
-
-    def add(self, t_s: float, phase_t_s: float, valve_open: bool, switch_made: bool) -> None:
-        """One sample: simulated time, time into the phase, vacuum valve and vacuum switch."""
-        self.times_s.append(t_s)
-        self.phase_t_s.append(phase_t_s)
-        self.valve_open.append(valve_open)
-        self.switch_made.append(switch_made)
 
 
 class PhotoEye:
@@ -227,7 +210,9 @@ class CellRun:
         self._turned_yaw_rad: float | None = None  # yaw of the last image of a turned box at the stop
         self._last_scene_s = -math.inf
         self._phase: PhaseProfile | None = None
-        self._samples = _PhaseSamples()
+        # Per control sample of the running phase: (time, time into the phase, valve open, switch
+        # made), one tuple per sample so that an interrupt cannot leave the columns uneven.
+        self._samples: list[tuple[float, float, bool, bool]] = []
         self._placements: list[Placement] = []
         self._release_times_s: list[float] = []
         self.report = RunReport(
@@ -307,7 +292,7 @@ class CellRun:
             self.backend.set_vacuum(True)
         elif phase.name == "release":
             self._release(cell)
-        self._samples = _PhaseSamples()
+        self._samples = []
         self._stop_cause, self._box_lost = None, False
         try:
             result = self.backend.execute(phase, on_sample=self._on_sample)
@@ -335,7 +320,7 @@ class CellRun:
         t_s = self.world.time_s
         self.report.control_samples += 1
         switch_made = self.backend.vacuum_switch()
-        self._samples.add(t_s, sample.t_s, self.world.suction.valve_on, switch_made)
+        self._samples.append((t_s, sample.t_s, self.world.suction.valve_on, switch_made))
         if t_s - self._last_scene_s >= SCENE_DT_S:
             self._record_boxes(t_s)
         if self._stop_cause is None and not self._box_lost:
@@ -593,11 +578,11 @@ class CellRun:
 
     def _record_samples(self, phase: PhaseProfile) -> None:
         # Once per phase, vectorised: per-sample evaluation and recording cost more than the physics.
-        samples = self._samples
-        if not samples.times_s:
+        if not self._samples:
             return
-        self.recorder.joint_states(samples.times_s, *phase.evaluate(np.asarray(samples.phase_t_s)))
-        self.recorder.suction_series(samples.times_s, valve_open=samples.valve_open, switch_made=samples.switch_made)
+        times_s, phase_t_s, valve_open, switch_made = zip(*self._samples)
+        self.recorder.joint_states(times_s, *phase.evaluate(np.asarray(phase_t_s)))
+        self.recorder.suction_series(times_s, valve_open=valve_open, switch_made=switch_made)
 
     def _record_boxes(self, t_s: float) -> None:
         states = self.world.box_states()

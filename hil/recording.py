@@ -224,8 +224,9 @@ class Recorder:
         self._exits = ExitStack()
         self._last_t_s = 0.0
         self._flushed_t_s = 0.0
-        self._joint_times_s: list[np.ndarray] = []
-        self._joint_rows: list[np.ndarray] = []  # each samples x quantity x axis
+        # (times, samples x quantity x axis) per call, appended as one pair so that a signal arriving
+        # mid-call cannot leave times and rows of different lengths for the final flush.
+        self._joint_batches: list[tuple[np.ndarray, np.ndarray]] = []
         self._robot_bucket: int | None = None
         self._robot_unsent: tuple[np.ndarray, np.ndarray] | None = None
         self._box_times_s: list[float] = []
@@ -314,8 +315,8 @@ class Recorder:
         times = np.asarray(times_s, dtype=np.float64)
         if not len(times):
             return
-        self._joint_times_s.append(times)
-        self._joint_rows.append(np.stack([positions, velocities, accelerations, jerks], axis=1).astype(np.float64))
+        rows = np.stack([positions, velocities, accelerations, jerks], axis=1).astype(np.float64)
+        self._joint_batches.append((times, rows))
         self._advance(float(times[-1]))
 
     def boxes(self, t_s: float, *, centres_m, quaternions_xyzw, sizes_m, colours, labels: Sequence[str]) -> None:
@@ -332,9 +333,7 @@ class Recorder:
 
     def suction(self, t_s: float, *, valve_open: bool, switch_made: bool) -> None:
         """Vacuum valve output and vacuum switch input; call every step, only changes are stored."""
-        self._valve.change(t_s, float(valve_open))
-        self._switch.change(t_s, float(switch_made))
-        self._advance(t_s)
+        self.suction_series([t_s], valve_open=[valve_open], switch_made=[switch_made])
 
     def suction_series(self, times_s: Sequence[float], *, valve_open: Sequence[bool], switch_made: Sequence[bool]) -> None:
         """`suction` for a batch of samples in time order (a phase's, say)."""
@@ -510,10 +509,10 @@ class Recorder:
                 self._stream.send_columns(path, indexes=[_time_column(times_s)], columns=rr.Scalars.columns(scalars=values))
 
     def _flush_joints(self, *, final: bool) -> None:
-        if self._joint_times_s:
-            times_s = np.concatenate(self._joint_times_s)
-            rows = np.concatenate(self._joint_rows)
-            self._joint_times_s, self._joint_rows = [], []
+        if self._joint_batches:
+            batches, self._joint_batches = self._joint_batches, []
+            times_s = np.concatenate([times for times, _ in batches])
+            rows = np.concatenate([rows for _, rows in batches])
             index = [_time_column(times_s)]
             for a, axis in enumerate(JOINT_NAMES):
                 to_human = m_to_mm if axis == "z" else rad_to_deg
