@@ -41,7 +41,7 @@ from hil.config import Scenario
 from hil.errors import HilError, PlanningError, UnreachableError
 from hil.kinematics import JOINT_NAMES, load_geometry
 from hil.planning.grasp import PickPose
-from hil.planning.plan import MotionPlanner
+from hil.planning.plan import BoxPlan, MotionPlanner
 from hil.planning.poses import nominal_pick_xy_m
 from hil.planning.profiles import AxisState, PhaseProfile
 from hil.recording import NullRecorder, Recorder
@@ -235,43 +235,64 @@ class CellRun:
         return self.report
 
     def _place_all(self) -> None:
-        state = self._planner.home_state()
+        state, plan = self._planner.home_state(), None
         self._next = self._wait_for_box()
         while self._next is not None:
             sighting, self._next = self._next, None
-            state = self._handle_box(sighting, state)
+            state, plan = self._handle_box(sighting, state, plan)
 
-    def _handle_box(self, sighting: Sighting, state: AxisState) -> AxisState:
-        """Pick, carry and place one box into the next free pallet cell; a box lost on the way sends the arm home."""
+    def _handle_box(self, sighting: Sighting, state: AxisState, plan: BoxPlan | None) -> tuple[AxisState, BoxPlan | None]:
+        """Pick, carry and place one box into the next free pallet cell (with `plan` when made ahead); a box
+        lost on the way sends the arm home. Returns where the arm ends and the next box's plan, if made."""
         slot = len(self._placements) + 1
-        plan = self._plan(lambda: self._planner.plan_box(slot, state, sighting.pick), sighting.box)
+        if plan is None or plan.box != slot:
+            plan = self._plan(lambda: self._planner.plan_box(slot, state, sighting.pick), sighting.box)
+        phases = plan.phases[:-1]
         try:
-            for phase in plan.phases[:-1]:
-                self._run_phase(phase, sighting.box)
+            for phase, then in zip(phases, phases[1:]):
+                self._run_phase(phase, sighting.box, then=then)
+            back, following = self._plan_ahead(slot, sighting.box, phases[-1].end)
+            self._run_phase(phases[-1], sighting.box, then=back)
         except _BoxLost:
-            return self._rehome(slot, sighting.box)
+            return self._rehome(slot, sighting.box), None
         self._on_progress(len(self._placements), self.scenario.boxes.count, self.world.time_s)
-        return self._return(slot, sighting.box, plan.phases[-2].end)
+        return self._return(slot, sighting.box, phases[-1].end, back, following)
 
-    def _return(self, slot: int, box: int, start: AxisState) -> AxisState:
-        """The return from the place: above the next box when it is already imaged, else home."""
-        more = self._expect <= self.scenario.boxes.count
-        if more and self._next is None and not self.backend.real_time:
-            self._try_sighting()
+    def _plan_ahead(self, slot: int, box: int, start: AxisState) -> tuple[PhaseProfile | None, BoxPlan | None]:
+        """On a real-time backend, before the lift off the stack: the return, and the next box's plan when it
+        is already imaged, so that lift, return and the next descent run on without waiting for planning.
+        (In simulated time the next box may still be imaged during the lift: both are planned after it.)"""
+        if not self.backend.real_time:
+            return None, None
         target = None if self._next is None else self._next.pick
-        phase = self._plan(lambda: self._planner.plan_return(slot, start, target), box)
-        self._run_phase(phase, box)
+        back = self._plan(lambda: self._planner.plan_return(slot, start, target), box)
+        if self._next is None:
+            return back, None
+        nxt, next_slot = self._next, len(self._placements) + 1
+        return back, self._plan(lambda: self._planner.plan_box(next_slot, back.end, nxt.pick), nxt.box)
+
+    def _return(self, slot: int, box: int, start: AxisState, back: PhaseProfile | None,
+                following: BoxPlan | None) -> tuple[AxisState, BoxPlan | None]:
+        """The return from the place (`back` when planned ahead): above the next box when it is already imaged,
+        else home."""
+        more = self._expect <= self.scenario.boxes.count
+        if back is None:
+            if more and self._next is None:
+                self._try_sighting()
+            target = None if self._next is None else self._next.pick
+            back = self._plan(lambda: self._planner.plan_return(slot, start, target), box)
+        self._run_phase(back, box, then=None if following is None else following.phases[0])
         if more and self._next is None:
             self._next = self._wait_for_box()
-        return phase.end
+        return back.end, following
 
     def _rehome(self, slot: int, box: int) -> AxisState:
         """After a lost box: valve off, straight up if the arm stopped low, back home, then wait for the next box."""
         self.backend.set_vacuum(False)
         here = AxisState.at_rest(self.backend.joint_state().q)
         phases = self._plan(lambda: self._planner.plan_rehome(slot, here), box)
-        for phase in phases:
-            self._run_phase(phase, box)
+        for phase, then in zip(phases, (*phases[1:], None)):
+            self._run_phase(phase, box, then=then)
         if self._next is None:
             self._next = self._wait_for_box()
         return phases[-1].end
@@ -284,7 +305,7 @@ class CellRun:
 
     # ------------------------------------------------------------ phases and their signals
 
-    def _run_phase(self, phase: PhaseProfile, box: int) -> PhaseResult:
+    def _run_phase(self, phase: PhaseProfile, box: int, *, then: PhaseProfile | None = None) -> PhaseResult:
         self._phase, self._box = phase, box
         cell = self._planner.cells[phase.box - 1]
         self.recorder.phase(self.world.time_s, phase.name, box=box, detail=f"cell {cell.index}")
@@ -295,10 +316,12 @@ class CellRun:
         self._samples = []
         self._stop_cause, self._box_lost = None, False
         try:
-            result = self.backend.execute(phase, on_sample=self._on_sample)
+            result = self.backend.execute(phase, on_sample=self._on_sample, then=then)
         except BackendError as exc:
             self._abort(box, "plc_comm_loss", f"{exc}; the PLC watchdog stops the axes, re-home before restarting",
                         stop=False)
+        except PlanningError as exc:
+            self._abort(box, "planning_error", str(exc))
         finally:
             self._record_samples(phase)
         if self._box_lost:

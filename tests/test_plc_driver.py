@@ -167,10 +167,10 @@ def test_watchdog_trips_when_the_heartbeats_stop(tcp_emulator, scenario):
             driver.service()
             time.sleep(0.02)
         time.sleep(0.5)  # the PC falls silent: no heartbeat for 5 watchdog periods
-        with pytest.raises(PlcFault) as fault:
-            driver.service()
-        assert fault.value.status.fault == Fault.WATCHDOG
-        assert fault.value.status.axis_states == (AxisState.ERROR_STOP,) * 4
+        status = driver.service()
+        assert status.faulted and status.fault == Fault.WATCHDOG
+        assert status.axis_states == (AxisState.ERROR_STOP,) * 4
+        assert driver.phase_done and driver.commanded_counts is None  # the queued motion is dropped
     finally:
         driver.close()
 

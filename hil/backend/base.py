@@ -16,6 +16,8 @@ Contract, the same for every backend:
   and `joint_state()` tells where.
 - Losing the backend itself (link down, positions no longer known) raises `BackendError`; after
   it only `stop()` and `close()` may be called, and `joint_state().positions_known` is False.
+- `execute(phase, then=next)` names the phase that comes next; executing anything else next (or
+  calling `stop`) drops it.
 - `wait(duration_s)` lets time pass with the arm holding still: physics steps in simulation, a
   heartbeat-keeping sleep against a PLC.
 Units: z in metres, j1..j3 in radians, times in seconds; joint order (z, j1, j2, j3).
@@ -96,8 +98,12 @@ class Backend(Protocol):
     def joint_state(self) -> JointState:
         """The measured joint state now."""
 
-    def execute(self, phase: PhaseProfile, *, on_sample: SampleHook | None = None) -> PhaseResult:
-        """Run one phase to its end; `on_sample` sees every control sample (and may call `stop`)."""
+    def execute(self, phase: PhaseProfile, *, on_sample: SampleHook | None = None,
+                then: PhaseProfile | None = None) -> PhaseResult:
+        """Run one phase to its end; `on_sample` sees every control sample (and may call `stop`).
+
+        `then` is the phase the caller executes next, if known: a real-time backend prepares it
+        while this one runs (a blend must not wait for the caller between the two)."""
 
     def set_vacuum(self, on: bool) -> None:
         """Open or close the vacuum valve."""

@@ -1,9 +1,16 @@
 """`PlcBackend`: phase profiles executed by a Delta PLC's pulse outputs, with a pybullet twin as the plant.
 
-Each phase is sampled at the PLC's segment time and handed to `PlcAxisDriver`, which turns it
-into absolute pulse targets, streams the segment tables and keeps the heartbeat. While it runs,
-the backend polls the PLC: the twin's joints follow the PLC's pulse counters (interpolated over
-the physics steps between two polls) and its vacuum valve follows the PLC's valve output, so the
+Each phase is sampled at the PLC's segment time and handed to the `PlcLink`, whose own thread
+talks to the PLC: heartbeat, status polls, segment downloads. This thread (the cell's) only
+hands it phases and reads its stamped reports, so rendering, planning or physics here never
+delay a heartbeat. The phase that follows without a decision in between (`execute(..., then=)`)
+is downloaded while the current one runs: queued behind it for a blend, staged in the idle bank
+and started with one command otherwise.
+
+Each counter reading is judged against the plan at the time the PLC answered (the link's stamp),
+not at the time it is looked at, so a late look never reads as a following error. The twin's
+joints follow the readings on the twin's own clock (interpolated along the plan over the physics
+steps between two readings), and its vacuum valve follows the PLC's valve output, so the
 physics verdict and the recording are the same as in simulation, paced by the wall clock.
 
 Without a URL the backend starts the emulator in-process on a free loopback port (the embedded
@@ -21,11 +28,12 @@ from hil.backend.base import BackendError, JointState, PhaseResult, SampleHook, 
 from hil.config import Scenario
 from hil.errors import PlanningError
 from hil.planning.profiles import PhaseProfile
-from hil.plc.client import PlcClient, PlcCommError, PlcFault, PlcStatus, Traffic
-from hil.plc.driver import PHASE_GRACE_S, PlcAxisDriver
+from hil.plc.client import PlcClient, PlcCommError, PlcError, PlcStatus, Traffic
+from hil.plc.driver import PHASE_GRACE_S, START_TOLERANCE_COUNTS, PlcAxisDriver
 from hil.plc.emulator import EmulatorThread
+from hil.plc.link import LinkReport, PlcLink
 from hil.plc.pulses import segment_times_s
-from hil.plc.registers import AxisState
+from hil.plc.registers import AXIS_NAMES, AxisState
 from hil.sim.world import World
 
 # Share of the twin's offset from the counters corrected per report (an observer with a time
@@ -38,18 +46,27 @@ MAX_CATCHUP_STEPS = 48
 BLEND_SPEED_MIN = 1e-9
 
 
+class PlcNotHome(PlcError):
+    """The PLC's axes are referenced but stand away from the twin's home: the run cannot start there."""
+
+
+def blends(phase: PhaseProfile) -> bool:
+    """True when the phase ends moving, so the next one must follow on the PLC without a pause."""
+    return bool(np.any(np.abs(phase.end.qd) > BLEND_SPEED_MIN))
+
+
 class PlcBackend:
     """The `Backend` of a PLC (or its emulator): real time, a twin world following the pulse counters."""
 
     real_time = True
 
-    def __init__(self, driver: PlcAxisDriver, twin: World, *, emulator: EmulatorThread | None = None,
-                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep):
-        self.driver = driver
+    def __init__(self, link: PlcLink, twin: World, *, emulator: EmulatorThread | None = None,
+                 clock: Callable[[], float] = time.monotonic):
+        self.link = link
+        self.driver = link.driver
         self.world = twin
         self._emulator = emulator
         self._clock = clock
-        self._sleep = sleep
         self._t0_s = clock()
         self._twin_t0_s = twin.time_s
         self._q = twin.robot.joint_positions()  # the PLC's reported positions
@@ -58,7 +75,9 @@ class PlcBackend:
         self._fault: str | None = None
         self._lost = False
         self._closed = False
-        self._active: PhaseProfile | None = None
+        self._active: tuple[PhaseProfile, int] | None = None  # the running phase and its ticket
+        self._ahead: tuple[PhaseProfile, int] | None = None  # the phase given ahead, and its ticket
+        self._vacuum_fed: bool | None = None
         # Commanded (planned, at the PLC's time) vs reported pulse counts per sample, for the recording.
         self.on_pulses: Callable[[float, np.ndarray, tuple[int, ...]], None] | None = None
 
@@ -68,21 +87,26 @@ class PlcBackend:
                 on_traffic: Callable[[Traffic], None] | None = None) -> "PlcBackend":
         """Open the PLC at `url` (or an embedded emulator), arm it, and declare the twin's home if needed.
 
-        `on_traffic` sees every Modbus request (kind, latency) for the recording."""
+        A PLC whose axes are referenced away from home is refused (`PlcNotHome`) before anything
+        moves. `on_traffic` sees every Modbus request (kind, latency) for the recording; it is
+        called on the link's thread."""
         emulator = EmulatorThread.tcp().start() if url is None else None
-        client = twin = None
+        link = twin = None
         try:
             client = PlcClient(url or emulator.url, allow_hardware=allow_hardware,
                                timeout_s=scenario.backend.response_timeout_ms / 1000.0, on_traffic=on_traffic)
             client.connect()
-            driver = PlcAxisDriver.from_scenario(client, scenario)
-            status = driver.open()
+            link = PlcLink(PlcAxisDriver.from_scenario(client, scenario)).start()
+            status = link.call(lambda driver: driver.open())
             twin = World(scenario, rng, gui=gui, feeder=feeder)
+            home_q = twin.home_q()
             if AxisState.DISABLED in status.axis_states:
-                driver.declare_position(twin.home_q())
-            return cls(driver, twin, emulator=emulator)
+                link.call(lambda driver: driver.declare_position(home_q))
+            else:
+                _check_at_home(link.driver, status, home_q)
+            return cls(link, twin, emulator=emulator)
         except BaseException:
-            for part in (client, twin, emulator):
+            for part in (link, twin, emulator):
                 if part is not None:
                     part.close()
             raise
@@ -99,167 +123,242 @@ class PlcBackend:
         """Wall-clock time since the backend was opened."""
         return self._clock() - self._t0_s
 
+    @property
+    def max_heartbeat_gap_s(self) -> float:
+        """The longest time between two heartbeats the link sent so far."""
+        return self.driver.client.max_heartbeat_gap_s
+
     def joint_state(self) -> JointState:
-        """The PLC's reported positions (velocities are not measured: zero)."""
-        if not self._lost and self._fault is None:
-            self._poll()
+        """The PLC's last reported positions (velocities are not measured: zero)."""
+        try:
+            self._take_reports()
+        except BackendError:
+            pass  # positions_known says so
         return JointState(q=self._q.copy(), qd=np.zeros(4), time_s=self.time_s,
                           positions_known=not self._lost and self.driver.positions_known)
 
-    def execute(self, phase: PhaseProfile, *, on_sample: SampleHook | None = None) -> PhaseResult:
-        """Run one phase on the PLC and follow it with the twin; a PLC fault ends it as a result."""
+    def execute(self, phase: PhaseProfile, *, on_sample: SampleHook | None = None,
+                then: PhaseProfile | None = None) -> PhaseResult:
+        """Run one phase on the PLC and follow it with the twin; a PLC fault ends it as a result.
+
+        `then`, the phase the caller will execute next, is downloaded while this one runs."""
         started_s = self.time_s
         if self._lost:
             raise BackendError("PLC link lost: positions unknown")
+        self._take_reports()
         if self._fault is not None:
             return self._result(phase, started_s, np.zeros(4), 0, self._fault)
-        t = segment_times_s(phase.duration_s, self.driver.segment_ms)
-        q_samples = phase.at_time(np.minimum(t, phase.duration_s))[0]
         self._stop_requested = False
         try:
-            self.driver.begin_phase(q_samples, continues=bool(np.any(np.abs(phase.end.qd) > BLEND_SPEED_MIN)))
+            ticket = self._start(phase)
+            if then is not None:
+                self._ahead = (then, self._submit(then, armed=blends(phase)))
         except PlanningError as exc:
             raise PlanningError(f"box {phase.box}, {phase.name}: {exc}") from None
-        deadline_s = started_s + phase.duration_s + PHASE_GRACE_S
-        self._active = phase
+        except PlcError as exc:
+            if isinstance(exc, PlcCommError):
+                raise self._lost_link(exc) from None
+            return self._result(phase, started_s, np.zeros(4), 0, str(exc))
+        self._active = (phase, ticket)
         try:
-            return self._run(phase, started_s, deadline_s, on_sample)
+            return self._run(phase, ticket, started_s, on_sample)
         finally:
             self._active = None
 
-    def _run(self, phase: PhaseProfile, started_s: float, deadline_s: float,
-             on_sample: SampleHook | None) -> PhaseResult:
+    def _start(self, phase: PhaseProfile) -> int:
+        """The ticket of `phase` on the link, armed: the one given ahead, or a new one."""
+        ahead, self._ahead = self._ahead, None
+        if ahead is not None and ahead[0] is phase:
+            self.link.call(lambda driver: driver.arm(ahead[1]))
+            return ahead[1]
+        if ahead is not None:
+            self.link.call(lambda driver: driver.discard_unarmed())
+        return self._submit(phase, armed=True)
+
+    def _submit(self, phase: PhaseProfile, *, armed: bool) -> int:
+        t = segment_times_s(phase.duration_s, self.driver.segment_ms)
+        q_samples = phase.at_time(np.minimum(t, phase.duration_s))[0]
+        continues = blends(phase)
+        return self.link.call(lambda driver: driver.begin_phase(q_samples, continues=continues, armed=armed))
+
+    def _run(self, phase: PhaseProfile, ticket: int, started_s: float, on_sample: SampleHook | None) -> PhaseResult:
         worst, samples = np.zeros(4), 0
+        deadline_s = started_s + phase.duration_s + PHASE_GRACE_S
         while True:
-            status = self._poll()
-            if status is None:
-                return self._result(phase, started_s, worst, samples, self._fault)
-            now_s, begun_s = self.time_s, self.driver.phase_started_s
-            if begun_s is not None:
-                # Until the PLC reaches this phase (a queued blend) the counters belong to the previous one.
-                t_s = min(now_s - (begun_s - self._t0_s), phase.duration_s)
-                planned = phase.at_time(t_s)[0]
-                worst = np.maximum(worst, np.abs(self._q - planned))
-                samples += 1
-                if self.on_pulses is not None:
-                    self.on_pulses(self.world.time_s, self.driver.scale.counts(planned), status.positions)
+            for report in self._take_reports(wait_s=self.link.poll_s):
+                sample = self._judge(phase, ticket, report)
+                if sample is None:
+                    continue
+                worst, samples = np.maximum(worst, np.abs(sample.q_measured - sample.q_planned)), samples + 1
                 if on_sample is not None:
-                    on_sample(TrackingSample(time_s=now_s, t_s=t_s, q_planned=planned, q_measured=self._q.copy()))
+                    on_sample(sample)
+                if self._stop_requested:
+                    break
+            self._follow()
+            if self._fault is not None:
+                self._settle(recover=False)
+                return self._result(phase, started_s, worst, samples, self._fault)
             if self._stop_requested:
                 self._settle()
                 return self._result(phase, started_s, worst, samples, "stopped on request")
-            if self.driver.phase_done:
+            progress = self.link.latest.progress.get(ticket)
+            if progress is not None and progress.done:
                 return self._result(phase, started_s, worst, samples, None)
-            if now_s > deadline_s:
+            if self.time_s > deadline_s:
                 self.stop()
                 self._settle()
                 return self._result(phase, started_s, worst, samples, "phase overran its planned time")
-            self._sleep(self.driver.poll_s)
+
+    def _judge(self, phase: PhaseProfile, ticket: int, report: LinkReport) -> TrackingSample | None:
+        """The reading against the plan at the time the PLC gave it; None before the phase began."""
+        progress = report.progress.get(ticket)
+        if progress is None or progress.started_s is None or report.status.faulted:
+            return None
+        t_s = report.status.read_at_s - progress.started_s
+        if t_s < 0.0 or (t_s > phase.duration_s and blends(phase)):
+            return None  # the counters still belong to the phase before, or already to the next one
+        t_s = min(t_s, phase.duration_s)
+        planned = phase.at_time(t_s)[0]
+        if self.on_pulses is not None:
+            self.on_pulses(self.world.time_s, self.driver.scale.counts(planned), report.status.positions)
+        return TrackingSample(time_s=report.status.read_at_s - self._t0_s, t_s=t_s, q_planned=planned,
+                              q_measured=self.driver.joint_positions(report.status))
 
     def set_vacuum(self, on: bool) -> None:
         """Switch the PLC's vacuum valve output (the twin's valve follows it)."""
-        self._guard(lambda: self.driver.set_valve(on))
-        self._follow(self.driver.status)
+        status = self._call(lambda driver: driver.set_valve(on))
+        self.world.suction.set_valve(status.valve)
 
     def vacuum_switch(self) -> bool:
-        """The PLC's vacuum switch input."""
-        status = self._poll()
-        return bool(status.vacuum) if status is not None else False
+        """The PLC's vacuum switch input, as last read."""
+        self._take_reports()
+        latest = self.link.latest
+        return bool(latest.status.vacuum) if latest is not None else False
 
     def wait(self, duration_s: float) -> None:
-        """Let wall time pass with the heartbeat going and the twin following."""
+        """Let wall time pass with the twin following (the link keeps the heartbeat going)."""
         if duration_s < 0:
             raise ValueError(f"duration_s must be >= 0, got {duration_s}")
         end_s = self.time_s + duration_s
-        while self._poll() is not None and self.time_s < end_s:
-            self._sleep(min(self.driver.poll_s, max(end_s - self.time_s, 0.0)))
+        while True:
+            self._follow()
+            left_s = end_s - self.time_s
+            if left_s <= 0:
+                return
+            self._take_reports(wait_s=min(self.link.poll_s, left_s))
 
     def stop(self) -> None:
         """Ask the PLC for a ramped stop; inside `execute` (from the sample hook) the phase ends once stopped."""
         self._stop_requested = True
+        self._ahead = None
         if not self._lost:
-            self.driver.stop()
+            try:
+                self._call(lambda driver: driver.stop())
+            except BackendError:
+                pass  # the link is gone: the PLC's watchdog stops the axes
 
     def close(self) -> None:
         """Disarm the PLC's watchdog, close the link, the twin and an embedded emulator; safe twice."""
         if self._closed:
             return
         self._closed = True
-        self.driver.close()
+        self.link.close()
         self.world.close()
         if self._emulator is not None:
             self._emulator.close()
 
     # ------------------------------------------------------------ following the PLC
 
-    def _poll(self) -> PlcStatus | None:
-        """One service of the driver and the twin; None once a PLC fault has ended the motion."""
+    def _call(self, fn):
+        """`fn(driver)` on the link; a lost link or a refused command is a BackendError."""
         try:
-            status = self._guard(self.driver.service)
-        except PlcFault as fault:
-            self._fault = f"PLC fault {fault.status.fault.name}"
-            self._follow(fault.status)
-            return None
-        self._follow(status)
-        return status
-
-    def _guard(self, call):
-        try:
-            return call()
+            return self.link.call(fn)
         except PlcCommError as exc:
-            self._lost = True
-            raise BackendError(f"PLC link lost: {exc}") from None
+            raise self._lost_link(exc) from None
+        except TimeoutError:
+            raise self._lost_link(PlcCommError("the PLC link stopped answering")) from None
+        except PlcError as exc:
+            raise BackendError(str(exc)) from None
 
-    def _settle(self) -> None:
-        """After a stop: follow the ramp to its end, then adopt where the axes stand."""
+    def _lost_link(self, exc: Exception) -> BackendError:
+        self._lost = True
+        return BackendError(f"PLC link lost: {exc}")
+
+    def _take_reports(self, *, wait_s: float = 0.0) -> list[LinkReport]:
+        """The link's new reports; notes the counters, a fault or a refusal, and a lost link."""
+        reports = self.link.reports(wait_s=wait_s) if not self._lost else []
+        for report in reports:
+            status = report.status
+            self._q = self.driver.joint_positions(status)
+            if report.refusal and self._fault is None:
+                self._fault = report.refusal
+            if status.faulted and self._fault is None:
+                self._fault = f"PLC fault {status.fault.name}"
+        if self.link.error is not None and not self._lost:
+            raise self._lost_link(self.link.error)
+        return reports
+
+    def _settle(self, *, recover: bool = True) -> None:
+        """After a stop or a fault: follow the ramp to its end; after a stop, adopt where the axes stand."""
         deadline_s = self.time_s + PHASE_GRACE_S
-        while (status := self._poll()) is not None and status.moving and self.time_s < deadline_s:
-            self._sleep(self.driver.poll_s)
-        self._follow(self._guard(self.driver.recover))
+        while self.time_s < deadline_s:
+            self._take_reports(wait_s=self.link.poll_s)
+            self._follow()
+            latest = self.link.latest
+            if latest is not None and not latest.status.moving:
+                break
+        if recover and self._fault is None:
+            status = self._call(lambda driver: driver.recover())
+            self._q = self.driver.joint_positions(status)
 
-    def _follow(self, status: PlcStatus | None) -> None:
-        if status is None:
+    def _follow(self) -> None:
+        """Step the twin up to now toward the last counters; feed the emulator's vacuum switch from the cup."""
+        latest = self.link.latest
+        if latest is None:
             return
-        target = self.driver.joint_positions(status)
         due = int(np.floor((self.time_s - (self.world.time_s - self._twin_t0_s)) / self.world.dt_s))
         steps = min(max(due, 0), MAX_CATCHUP_STEPS)
         if due > steps:
             self._twin_t0_s -= (due - steps) * self.world.dt_s
-        self.world.suction.set_valve(status.valve)
+        self.world.suction.set_valve(latest.status.valve)
         robot, dt_s = self.world.robot, self.world.dt_s
         if steps:
-            targets = self._twin_targets(target, steps)
+            targets = self._twin_targets(latest, steps)
             velocities = np.diff(np.vstack([self._twin_q, targets]), axis=0) / dt_s
             for q, qd in zip(targets, velocities):
                 robot.set_targets(q, qd)
                 self.world.step()
             robot.set_targets(targets[-1])
             self._twin_q = targets[-1]
-        self._q = np.asarray(target, dtype=float)
-        if self._emulator is not None:
-            vacuum = self.world.suction.vacuum_switch
+        vacuum = self.world.suction.vacuum_switch
+        if self._emulator is not None and vacuum != self._vacuum_fed:
             self._emulator.call(lambda machine, now: machine.set_input("vacuum_switch", vacuum, now))
+            self._vacuum_fed = vacuum
 
-    def _twin_targets(self, target: np.ndarray, steps: int) -> np.ndarray:
-        """The twin's joint targets for its next `steps` physics steps, given the reported `target`.
+    def _twin_targets(self, report: LinkReport, steps: int) -> np.ndarray:
+        """The twin's joint targets for its next `steps` physics steps, given the last reading.
 
         The counters arrive once per poll, in bursts (each segment's pulses come out within 90 % of
-        it) and late when the PC is busy; a straight line between two reports puts every change of
+        it) and late when the PC is busy; a straight line between two readings puts every change of
         velocity into one physics step and shakes the carried box. While the PLC runs the current
         phase, the twin moves along the phase's planned path on its own clock and corrects a share
-        of its offset from the counters per report (an observer with a time constant of a few polls).
+        of its offset from the counters (taken at the reading's own time) per report: an observer
+        with a time constant of a few polls.
         """
         start, dt_s = self._twin_q, self.world.dt_s
+        target = self.driver.joint_positions(report.status)
         fraction = (np.arange(1, steps + 1) / steps)[:, None]
-        begun_s, phase = self.driver.phase_started_s, self._active
-        if phase is None or begun_s is None:
+        progress = None if self._active is None else report.progress.get(self._active[1])
+        if progress is None or progress.started_s is None:
             return start + (target - start) * fraction
+        phase, begun_s = self._active[0], progress.started_s - self._t0_s
         twin_now_s = self.world.time_s - self._twin_t0_s  # backend time the twin has reached
-        t_s = twin_now_s - (begun_s - self._t0_s) + dt_s * np.arange(steps + 1)
+        t_s = twin_now_s - begun_s + dt_s * np.arange(steps + 1)
         if t_s[0] < 0.0 or t_s[-1] > phase.duration_s:
             return start + (target - start) * fraction
         planned = phase.at_time(t_s)[0]
-        offset_start, offset_end = start - planned[0], target - planned[-1]
+        read_t_s = min(max(report.status.read_at_s - progress.started_s, 0.0), phase.duration_s)
+        offset_start, offset_end = start - planned[0], target - phase.at_time(read_t_s)[0]
         return planned[1:] + offset_start + (offset_end - offset_start) * fraction * TWIN_OFFSET_GAIN
 
     def _result(self, phase: PhaseProfile, started_s: float, worst: np.ndarray, samples: int,
@@ -267,3 +366,15 @@ class PlcBackend:
         return PhaseResult(box=phase.box, name=phase.name, started_s=started_s, ended_s=self.time_s,
                            completed=fault is None, max_tracking_error=worst, samples=samples, fault=fault)
 
+
+
+def _check_at_home(driver: PlcAxisDriver, status: PlcStatus, home_q: np.ndarray) -> None:
+    """Refuse a PLC whose referenced axes stand away from home: the plan starts at home."""
+    offset = np.abs(np.asarray(status.positions) - driver.scale.counts(home_q))
+    if offset.max() > START_TOLERANCE_COUNTS:
+        axis = int(np.argmax(offset))
+        raise PlcNotHome(
+            f"PLC axes stand away from home ({AXIS_NAMES[axis]} {int(offset[axis])} pulses off): jog them to the "
+            "home marks and restart the PLC so it comes up unreferenced (hil plc-emulator: restart it); "
+            "the run then declares home"
+        )

@@ -60,7 +60,8 @@ class SimBackend:
         robot = self.world.robot
         return JointState(q=robot.joint_positions(), qd=robot.joint_velocities(), time_s=self.time_s)
 
-    def execute(self, phase: PhaseProfile, *, on_sample: SampleHook | None = None) -> PhaseResult:
+    def execute(self, phase: PhaseProfile, *, on_sample: SampleHook | None = None,
+                then: PhaseProfile | None = None) -> PhaseResult:
         """Step the physics along the phase and report the largest tracking error per axis."""
         self._check_start(phase)
         self._stop_requested = False

@@ -192,10 +192,13 @@ class PlcStatus:
     positions: tuple[int, ...]
     axis_states: tuple[AxisState, ...]
     axis_errors: tuple[Fault, ...]
+    #: When the PLC answered (the PC's monotonic clock): the reply's arrival less half the round
+    #: trip, the best estimate of when the PLC copied its counters into the reply.
+    read_at_s: float = 0.0
 
     @classmethod
-    def from_words(cls, words: Sequence[int]) -> "PlcStatus":
-        """Decode the status block (STATUS_WORDS registers from D`STATUS_FIRST`)."""
+    def from_words(cls, words: Sequence[int], *, read_at_s: float = 0.0) -> "PlcStatus":
+        """Decode the status block (STATUS_WORDS registers from D`STATUS_FIRST`) read at `read_at_s`."""
         def word(name: str, index: int = 0) -> int:
             return int(words[FIELDS[name].element(index) - STATUS_FIRST])
 
@@ -216,6 +219,7 @@ class PlcStatus:
                 positions=tuple(int(v) for v in words_to_int32(words[start : start + position.span])),
                 axis_states=tuple(AxisState(word("axis_state", i)) for i in range(AXES)),
                 axis_errors=tuple(Fault(word("axis_error", i)) for i in range(AXES)),
+                read_at_s=read_at_s,
             )
         except ValueError as exc:
             raise PlcCommError(f"status block holds a value the mailbox does not define ({exc})") from None
@@ -275,6 +279,13 @@ class PlcClient:
         self._on_traffic = on_traffic
         self._seq = 0
         self._heartbeat = 0
+        self._heartbeat_sent_s = float("inf")  # no gap before the first heartbeat
+        #: Longest time between two heartbeats sent so far (s).
+        self.max_heartbeat_gap_s = 0.0
+        #: Longest time between two heartbeats while a keepalive period is set; None: no keepalive.
+        self.keepalive_s: float | None = None
+        #: When (monotonic, mid-request) the last command's words reached the PLC.
+        self.command_at_s: float | None = None
         if self.url.serial:
             self._modbus = ModbusSerialClient(
                 self.url.host, framer=FramerType(self.url.scheme), baudrate=self.url.baud,
@@ -288,6 +299,8 @@ class PlcClient:
     # ------------------------------------------------------------ the one checked request
 
     def _request(self, kind: str, function_code: int, address: int, count: int, call: Callable[[], object]):
+        if kind != "heartbeat":
+            self._keep_alive()
         started = time.monotonic()
         ok = False
         try:
@@ -303,6 +316,12 @@ class PlcClient:
         finally:
             if self._on_traffic is not None:
                 self._on_traffic(Traffic(kind, function_code, address, count, started, time.monotonic() - started, ok))
+
+    def _keep_alive(self) -> None:
+        # Between any two requests of a long exchange (a table download, an acknowledgement
+        # wait), so no exchange can starve the PLC's watchdog.
+        if self.keepalive_s is not None and time.monotonic() - self._heartbeat_sent_s >= self.keepalive_s:
+            self.heartbeat()
 
     def read_words(self, d: int, count: int, kind: str = "read") -> list[int]:
         """Read D`d`.., split into requests that never cross a seam or the Modbus limit."""
@@ -367,10 +386,15 @@ class PlcClient:
         """Change the PC heartbeat word."""
         self._heartbeat = (self._heartbeat + 1) & 0xFFFF
         self.write_words(FIELDS["pc_heartbeat"].d, [self._heartbeat], kind="heartbeat")
+        now_s = time.monotonic()
+        self.max_heartbeat_gap_s = max(self.max_heartbeat_gap_s, now_s - self._heartbeat_sent_s)
+        self._heartbeat_sent_s = now_s
 
     def read_status(self) -> PlcStatus:
-        """Read and decode the status block in one request."""
-        return PlcStatus.from_words(self.read_words(STATUS_FIRST, STATUS_WORDS, kind="status"))
+        """Read and decode the status block in one request, stamped with the PLC's answer time."""
+        sent_s = time.monotonic()
+        words = self.read_words(STATUS_FIRST, STATUS_WORDS, kind="status")
+        return PlcStatus.from_words(words, read_at_s=(sent_s + time.monotonic()) / 2.0)
 
     # ------------------------------------------------------------ commands
 
@@ -379,7 +403,9 @@ class PlcClient:
         """Send one command (sequence number last, one FC16) and wait for its acknowledgement."""
         self._seq = self._seq % 0xFFFF + 1
         words = [int(command), arg, count, flags, *int32_to_words(positions), self._seq]
+        sent_s = time.monotonic()
         self.write_words(COMMAND_FIRST, words, kind=command.name.lower())
+        self.command_at_s = (sent_s + time.monotonic()) / 2.0
         deadline = time.monotonic() + self._ack_timeout_s
         while True:
             status = self.read_status()

@@ -7,11 +7,17 @@ count it last commanded, so rounding never accumulates across phases. Tables lon
 are streamed: the first chunk is downloaded and started (all axes on one scan), and each further
 chunk is downloaded into the idle bank and queued while the other runs (double buffering).
 
+Phases queue: a phase may be given while the one before it still runs. An *armed* phase is
+started (or queued behind the running chunk, for a blend) as soon as a bank is free; an unarmed
+one is only downloaded ahead into the idle bank and started when `arm` is called, so the next
+phase costs one command at the boundary, not a download. Each phase's start is known in the
+PC's clock: the command's arrival for an immediate start, the end of the chunk it was queued
+behind for a chained one (the PLC starts it on that segment boundary).
+
 The driver is single-threaded: `service()` sends the heartbeat, polls the status, and feeds the
-next chunk. Call it at least every `poll_s` (the `run_phase` loop does), and never let a pause
-approach the watchdog time. On a broken link
-it asks for a stop once, marks the positions unknown and raises; the PLC's watchdog stops the
-motors on its own if that request never arrives.
+next chunk. `hil.plc.link.PlcLink` calls it on its own thread at a fixed period; `run_phase`
+does the same inline for scripts. On a broken link it asks for a stop once, marks the positions
+unknown and raises; the PLC's watchdog stops the motors on its own if that request never arrives.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -38,7 +45,34 @@ PHASE_GRACE_S = 2.0
 # downloaded and queued while this one still runs (more than a poll plus a table download on TCP).
 BLEND_LEAD_S = 0.1
 
+# Progress of this many finished phases is kept for callers that look it up late.
+KEEP_PROGRESS = 16
+
 StatusHook = Callable[[PlcStatus], None]
+
+
+@dataclass(frozen=True)
+class PhaseProgress:
+    """Where one queued phase stands: when it began on the PLC (PC monotonic clock) and whether it is over."""
+
+    started_s: float | None
+    done: bool
+    stopped: bool = False
+
+
+@dataclass(eq=False)
+class _Phase:
+    """A phase's chunks not yet started, and what is known of its execution."""
+
+    ticket: int
+    chunks: deque[SegmentTable]
+    duration_s: float
+    continues: bool
+    armed: bool
+    start_counts: np.ndarray
+    seqs: set[int] = field(default_factory=set)
+    started_s: float | None = None
+    staged: bool = False  # chunks[0] is downloaded into the next bank, waiting for `arm`
 
 
 class PlcAxisDriver:
@@ -56,13 +90,12 @@ class PlcAxisDriver:
         self._clock = clock
         self._sleep = sleep
         self._commanded: np.ndarray | None = None
-        self._pending: deque[SegmentTable] = deque()
-        self._in_flight: list[int] = []
+        self._phases: deque[_Phase] = deque()  # accepted and not yet over, oldest first
+        self._progress: dict[int, PhaseProgress] = {}
+        self._tickets = 0
+        self._in_flight: list[int] = []  # sequence numbers of chunks running or queued on the PLC
+        self._chain_end_s: float | None = None  # when the last started chunk ends (None: unknown)
         self._next_bank = 0
-        self._continues = False
-        self._phase_seqs: set[int] = set()
-        self._phase_started_s: float | None = None
-        self._phase_duration_s = 0.0
         self._status: PlcStatus | None = None
         self.stop_requested = False
         self.positions_known = False
@@ -136,12 +169,12 @@ class PlcAxisDriver:
 
     # ------------------------------------------------------------ phases
 
-    def begin_phase(self, q_samples, *, continues: bool = False) -> SegmentTable:
-        """Accept a phase (samples (N+1, 4) at k × segment time); nothing moves until `service()`."""
+    def begin_phase(self, q_samples, *, continues: bool = False, armed: bool = True) -> int:
+        """Accept a phase (samples (N+1, 4) at k × segment time) after those already accepted; returns its ticket.
+
+        Nothing moves until `service()`; an unarmed phase is only downloaded ahead until `arm`."""
         if self._commanded is None:
             raise PlcError("axis positions unknown: declare_position() first")
-        if self._pending:
-            raise PlcError("the previous phase is still being downloaded")
         targets = self.scale.counts(np.asarray(q_samples, dtype=float).reshape(-1, len(AXIS_NAMES)))
         if len(targets) < 2:
             raise PlanningError("a phase needs at least two samples")
@@ -153,13 +186,35 @@ class PlcAxisDriver:
             )
         self._check_limits(targets)
         table = segment_table(self._commanded, targets[1:], self.segment_ms)
-        self._pending.extend(table.chunks(BANK_SEGMENTS))
-        self._continues = continues
+        self._tickets += 1
+        self._phases.append(_Phase(self._tickets, deque(table.chunks(BANK_SEGMENTS)), table.duration_s, continues,
+                                   armed, self._commanded.copy()))
+        self._progress[self._tickets] = PhaseProgress(None, False)
         self._commanded = table.end_counts
-        self._phase_seqs = set()
-        self._phase_started_s = None
-        self._phase_duration_s = table.duration_s
-        return table
+        return self._tickets
+
+    def arm(self, ticket: int) -> None:
+        """Let an accepted phase start (at the next `service()`)."""
+        for phase in self._phases:
+            if phase.ticket == ticket:
+                phase.armed = True
+                return
+        raise PlcError(f"phase {ticket} is not queued")
+
+    def discard_unarmed(self) -> None:
+        """Drop the phases that were given ahead and not armed; the commanded position goes back to before them."""
+        while self._phases and not self._phases[-1].armed:
+            phase = self._phases.pop()
+            self._commanded = phase.start_counts
+            self._progress[phase.ticket] = PhaseProgress(None, True, stopped=True)
+
+    def progress(self, ticket: int) -> PhaseProgress:
+        """How phase `ticket` stands."""
+        return self._progress[ticket]
+
+    def all_progress(self) -> dict[int, PhaseProgress]:
+        """A copy of the progress of the queued and the last finished phases, by ticket."""
+        return dict(self._progress)
 
     def _check_limits(self, targets: np.ndarray) -> None:
         if self.limits is None:
@@ -172,74 +227,121 @@ class PlcAxisDriver:
             raise PlanningError(f"sample {sample}: axis {AXIS_NAMES[axis]} at {q:.4f} is outside its joint limits")
 
     def service(self) -> PlcStatus:
-        """Heartbeat, poll, and feed the next chunk when a bank is free; raises on a fault or a lost link."""
+        """Heartbeat, poll, and feed the next chunk when a bank is free; raises on a lost link.
+
+        A latched fault ends every queued phase (the status says which fault); a START the PLC
+        refuses raises `PlcRejected` with the phases dropped."""
         try:
             self.client.heartbeat()
             status = self.client.read_status()
             self._status = status
             if status.faulted:
                 self._forget_motion()
-                raise PlcFault(status)
+                return status
             self._in_flight = [seq for seq in self._in_flight if seq in (status.running_seq, status.queued_seq)]
-            self._note_start(status)
-            if self._pending and len(self._in_flight) < len(BANKS):
-                self._send_next()
+            self._note_progress(status)
+            try:
+                self._feed()
+            except PlcError:
+                self._forget_motion()
+                raise
             return status
         except PlcCommError:
             self._lost()
             raise
 
-    def _send_next(self) -> None:
-        table = self._pending.popleft()
-        bank = BANKS[self._next_bank]
-        self.client.write_table(bank, table)
-        ack = self.client.start(bank, table, continues=bool(self._pending) or self._continues)
-        self._in_flight.append(ack.ack_seq)
-        self._phase_seqs.add(ack.ack_seq)
-        self._next_bank ^= 1
-        if self._phase_started_s is None and ack.running_seq == ack.ack_seq:
-            self._phase_started_s = self._clock()  # started on this very scan
+    def _feed(self) -> None:
+        """Download (and start, when armed) chunks in order while a bank is free."""
+        while True:
+            phase = next((p for p in self._phases if p.chunks), None)
+            if phase is None:
+                return
+            if not phase.staged:
+                if len(self._in_flight) >= len(BANKS):
+                    return
+                self.client.write_table(BANKS[self._next_bank], phase.chunks[0])
+                phase.staged = True
+            if not phase.armed:
+                return
+            self._start_staged(phase)
 
-    def _note_start(self, status: PlcStatus) -> None:
-        # Seen running at a poll (a queued chunk took over between polls): it began `segment_index`
-        # segments ago plus part of one; half a segment is the best estimate of that part.
-        if self._phase_started_s is not None or not self._phase_seqs:
-            return
-        if status.running_seq in self._phase_seqs:
-            elapsed_segments = status.segment_index + 0.5
-            self._phase_started_s = self._clock() - elapsed_segments * self.segment_ms / 1000.0
-        elif not self._phase_seqs <= set(self._in_flight):
-            # A chunk already ran to its end unseen (a phase shorter than a poll).
-            self._phase_started_s = self._clock() - self._phase_duration_s
+    def _start_staged(self, phase: _Phase) -> None:
+        chunk = phase.chunks.popleft()
+        phase.staged = False
+        bank = BANKS[self._next_bank]
+        self._next_bank ^= 1
+        queued_behind = bool(self._in_flight)
+        ack = self.client.start(bank, chunk, continues=bool(phase.chunks) or phase.continues)
+        self._in_flight.append(ack.ack_seq)
+        phase.seqs.add(ack.ack_seq)
+        if ack.running_seq == ack.ack_seq:
+            begun_s = self.client.command_at_s  # started on the scan that took the command
+        else:
+            # Queued: the PLC starts it on the boundary where the chunk ahead of it ends.
+            begun_s = self._chain_end_s if queued_behind else None
+        if phase.started_s is None and len(phase.seqs) == 1:
+            phase.started_s = begun_s
+            self._progress[phase.ticket] = PhaseProgress(begun_s, False)
+        self._chain_end_s = None if begun_s is None else begun_s + chunk.duration_s
+
+    def _note_progress(self, status: PlcStatus) -> None:
+        while self._phases:
+            phase = self._phases[0]
+            if phase.started_s is None and status.running_seq in phase.seqs:
+                # Seen running at a poll with its start unknown: it began `segment_index` segments
+                # ago plus part of one; half a segment is the best estimate of that part.
+                elapsed_segments = status.segment_index + 0.5
+                phase.started_s = status.read_at_s - elapsed_segments * self.segment_ms / 1000.0
+                self._progress[phase.ticket] = PhaseProgress(phase.started_s, False)
+            if not self._over(phase, status):
+                return
+            self._phases.popleft()
+            if phase.started_s is None:  # it ran to its end between two polls, unseen
+                phase.started_s = status.read_at_s - phase.duration_s
+            self._progress[phase.ticket] = PhaseProgress(phase.started_s, True)
+            self._trim_progress()
+
+    def _over(self, phase: _Phase, status: PlcStatus) -> bool:
+        if phase.chunks or not phase.seqs:
+            return False
+        if phase.continues and len(self._phases) == 1 and phase.started_s is not None:
+            # Nothing queued behind a blend: it counts as over just before its end, so the caller's
+            # next phase is queued while it still runs.
+            return self._clock() >= phase.started_s + phase.duration_s - BLEND_LEAD_S
+        if set(self._in_flight) & phase.seqs:
+            return False
+        return not status.moving or bool(self._in_flight)
+
+    def _trim_progress(self) -> None:
+        while len(self._progress) > KEEP_PROGRESS + len(self._phases):
+            del self._progress[min(self._progress)]
 
     @property
     def phase_started_s(self) -> float | None:
-        """When (driver clock) the PLC was first seen executing the current phase; None before."""
-        return self._phase_started_s
+        """When (driver clock) the oldest queued phase began on the PLC; None before (or with none queued)."""
+        return self._phases[0].started_s if self._phases else None
 
     @property
     def phase_done(self) -> bool:
-        """True once every chunk of the phase ran; a continuing phase is done BLEND_LEAD_S before its end."""
-        if self._pending:
-            return False
-        if self._continues:
-            started = self._phase_started_s
-            return started is not None and self._clock() >= started + self._phase_duration_s - BLEND_LEAD_S
-        return not self._in_flight and self._status is not None and not self._status.moving
+        """True once every queued phase is over (a blend with nothing behind it: BLEND_LEAD_S before its end)."""
+        return not self._phases
 
     def run_phase(self, q_samples, *, continues: bool = False, on_status: StatusHook | None = None) -> PlcStatus:
         """Execute one phase to its end (with `continues`, to just before it), paced by the clock."""
-        table = self.begin_phase(q_samples, continues=continues)
-        deadline = self._clock() + table.duration_s + PHASE_GRACE_S
+        ticket = self.begin_phase(q_samples, continues=continues)
+        phase = self._phases[-1]
+        deadline = self._clock() + phase.duration_s + PHASE_GRACE_S
         while True:
             status = self.service()
+            if status.faulted:
+                raise PlcFault(status)
             if on_status is not None:
                 on_status(status)
-            if self.phase_done:
+            if self.progress(ticket).done:
                 return status
             if self._clock() > deadline:
                 self.stop()
-                raise PlcError(f"phase of {table.duration_s:.2f} s did not finish within {PHASE_GRACE_S:.1f} s extra")
+                raise PlcError(f"phase of {phase.duration_s:.2f} s did not finish within {PHASE_GRACE_S:.1f} s extra")
             self._sleep(self.poll_s)
 
     def set_valve(self, on: bool) -> PlcStatus:
@@ -261,8 +363,11 @@ class PlcAxisDriver:
             self.positions_known = False
 
     def _forget_motion(self) -> None:
-        self._pending.clear()
+        for phase in self._phases:
+            self._progress[phase.ticket] = PhaseProgress(phase.started_s, True, stopped=True)
+        self._phases.clear()
         self._in_flight.clear()
+        self._chain_end_s = None
         self._commanded = None
 
     def _lost(self) -> None:
