@@ -409,7 +409,6 @@ class BackendConfig(Section):
     plc_url: str | None = Field(None, description="tcp://HOST:PORT, rtu://PORT?baud=..., ascii://PORT?...")
     segment_ms: PositiveFloat = Field(10.0, ge=1.0, le=100.0, description="PLC segment time, whole ms")
     heartbeat_timeout_ms: PositiveFloat = Field(500.0, ge=10.0, le=30000.0, description="PLC watchdog time, whole ms")
-    allow_hardware: bool = False
     poll_ms: PositiveFloat = Field(20.0, ge=1.0, le=1000.0, description="PLC status poll and heartbeat period")
     response_timeout_ms: PositiveFloat = Field(300.0, ge=10.0, le=10000.0, description="Modbus reply timeout")
 
@@ -553,18 +552,26 @@ def _validate(data: dict[str, Any], path: Path) -> Scenario:
     return scenario
 
 
+# Keys a scenario file must not carry, with what to do instead: a file alone must never open real hardware.
+_COMMAND_LINE_ONLY = {"backend.allow_hardware": "not a scenario setting; pass --allow-hardware on the command line"}
+
+
 def _describe(exc: ValidationError) -> str:
-    """The first validation problem as `dotted.key: message (got value)`."""
-    error = exc.errors()[0]
-    loc = ".".join(str(part) for part in error["loc"])
+    """The first validation problem as `dotted.key: message (got value)`; a command-line-only key comes first."""
+    errors = exc.errors()
+    error = next((e for e in errors if _dotted(e) in _COMMAND_LINE_ONLY), errors[0])
+    loc = _dotted(error)
     message = error["msg"]
     if error["type"] == "extra_forbidden":
-        message = "unknown key"
+        message = _COMMAND_LINE_ONLY.get(loc, "unknown key")
     elif error["type"] == "missing":
         message = "missing required key"
     got = error.get("input")
     shown = "" if error["type"] in ("missing", "extra_forbidden") or isinstance(got, dict) else f" (got {got!r})"
-    more = len(exc.errors()) - 1
+    more = len(errors) - 1
     tail = f"; and {more} more problem{'s' if more > 1 else ''}" if more else ""
     return f"{loc or '<top>'}: {message}{shown}{tail}"
 
+
+def _dotted(error) -> str:
+    return ".".join(str(part) for part in error["loc"])

@@ -33,6 +33,8 @@ def test_dotted_overrides_are_validated():
         scenario.with_updates({"boxes.mass_kg": -1.0})
     with pytest.raises(ConfigError, match="boxes.nope: no such scenario key"):
         scenario.with_updates({"boxes.nope": 1})
+    with pytest.raises(ConfigError, match="backend.allow_hardware: no such scenario key"):
+        scenario.with_updates({"backend.allow_hardware": True})
 
 
 def _head() -> str:
@@ -54,6 +56,10 @@ MALFORMED = {
     "fault_two_triggers": (_head() + '[[faults]]\nkind = "conveyor_jam"\nbox = 2\nat_s = 3.0\n', "faults.0: Value error, give exactly one trigger"),
     "missing_extends": ('extends = "nope.toml"\n' + _head(), "nope.toml: file not found"),
     "curve_not_ascending": (_head() + "[motors]\npullout_curve = [[100.0, 1.0], [50.0, 0.5]]\n", "motors.pullout_curve"),
+    "hardware_in_file": (_head() + "[backend]\nallow_hardware = true\n",
+                         "backend.allow_hardware: not a scenario setting; pass --allow-hardware on the command line"),
+    "hardware_after_another_error": (_head() + "[camera]\nfov_deg = 500\n[backend]\nallow_hardware = true\n",
+                                     "backend.allow_hardware: not a scenario setting"),
 }
 
 

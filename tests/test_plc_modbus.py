@@ -11,6 +11,8 @@ import sys
 import pytest
 from pymodbus.client import ModbusTcpClient
 
+from hil.cli import build_parser, plc_emulator
+from hil.errors import ConfigError
 from hil.plc.client import PlcClient, PlcCommError, parse_plc_url
 from hil.plc.emulator import EmulatorThread
 from hil.plc.pty import PtyPair
@@ -157,6 +159,32 @@ def _free_port() -> int:
 def test_bad_emulator_options_exit_2_with_one_line(hil, args, message):
     result = hil("plc-emulator", *args)
     assert result.code == 2 and message in result.err and "Traceback" not in result.err
+
+
+@pytest.mark.parametrize("host", ["0.0.0.0", "192.168.1.5", "::", "plc.example"])
+def test_a_non_loopback_host_without_allow_remote_exits_2_before_binding(hil, monkeypatch, host):
+    monkeypatch.setattr(plc_emulator, "PlcEmulator", _must_not_serve)
+    result = hil("plc-emulator", "--host", host, "--duration-s", "1")
+    assert result.code == 2
+    assert result.err.strip() == f"hil: error: --host {host}: not a loopback address; pass --allow-remote to serve other machines"
+
+
+@pytest.mark.parametrize(("args", "allowed"), [
+    (("--host", "127.0.0.1"), True), (("--host", "127.1.2.3"), True), (("--host", "::1"), True),
+    (("--host", "localhost"), True), (("--host", "0.0.0.0", "--allow-remote"), True), (("--host", "0.0.0.0"), False),
+])
+def test_only_loopback_or_allow_remote_passes_the_host_check(args, allowed):
+    # The argument check alone: nothing is bound here.
+    parsed = build_parser().parse_args(["plc-emulator", *args])
+    if allowed:
+        plc_emulator._check(parsed)
+    else:
+        with pytest.raises(ConfigError, match="--allow-remote"):
+            plc_emulator._check(parsed)
+
+
+def _must_not_serve(*args, **kwargs):
+    raise AssertionError("the emulator was started before the --host check")
 
 
 def test_a_port_in_use_exits_2(hil):

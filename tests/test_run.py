@@ -2,12 +2,14 @@
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
 
 import pytest
 
+from hil.paths import bundled_scenario
 from hil.recording import joint_series_path, summarize_recording
 
 VISION_MEAN_MM, VISION_MAX_MM = 0.25, 1.0
@@ -100,12 +102,63 @@ def test_infeasible_scenario_is_refused_before_anything_moves(hil, tmp_path):
     (["--boxes", "0"], "--boxes: 0 is outside 1..3"),
     (["--seed", "-1"], "--seed: -1 must be >= 0"),
     (["--plc", "tcp://192.0.2.1:502", "--backend", "plc"], "not on loopback; pass --allow-hardware"),
+    (["--plc", "tcp://127.0.0.1:5020"], "--plc: needs --backend plc (the scenario's backend is sim)"),
+    (["--plc", "tcp://127.0.0.1:5020", "--backend", "sim"], "--plc: needs --backend plc (--backend is sim)"),
 ])
 def test_bad_run_options_exit_2_with_one_line(hil, args, message):
     result = hil("run", "smoke", "--no-record", *args)
     assert result.code == 2
     assert message in result.err
     assert len(result.err.strip().splitlines()) == 1
+
+
+@pytest.fixture
+def no_connect(monkeypatch):
+    """Fail the test on any outgoing socket connection: the safety gate must refuse before connecting."""
+    attempts = []
+
+    def refuse(sock, address, *args):
+        attempts.append(address)
+        raise AssertionError(f"connection attempted to {address}")
+
+    monkeypatch.setattr(socket.socket, "connect", refuse)
+    monkeypatch.setattr(socket.socket, "connect_ex", refuse)
+    return attempts
+
+
+def _plc_scenario(tmp_path, backend: str) -> str:
+    """The smoke scenario with extra `[backend]` lines."""
+    path = tmp_path / "plc.toml"
+    path.write_text(f'extends = "{bundled_scenario("smoke")}"\n[backend]\n{backend}')
+    return str(path)
+
+
+@pytest.mark.parametrize("scenario_backend", ['kind = "sim"\n', 'kind = "plc"\n'])
+def test_a_non_loopback_plc_without_allow_hardware_exits_2_before_connecting(hil, tmp_path, no_connect,
+                                                                            scenario_backend):
+    result = hil("run", _plc_scenario(tmp_path, scenario_backend), "--no-record",
+                 "--plc", "tcp://192.168.1.5:502", "--backend", "plc")
+    assert result.code == 2
+    assert "tcp://192.168.1.5:502" in result.err and "pass --allow-hardware" in result.err
+    assert len(result.err.strip().splitlines()) == 1
+    assert no_connect == []
+
+
+def test_plc_alone_is_enough_when_the_scenario_says_plc(hil, tmp_path, no_connect):
+    # Reaching the loopback check (not the --backend one) shows --plc was accepted without --backend.
+    result = hil("run", _plc_scenario(tmp_path, 'kind = "plc"\n'), "--no-record", "--plc", "tcp://192.168.1.5:502")
+    assert result.code == 2
+    assert "--backend" not in result.err and "pass --allow-hardware" in result.err
+    assert no_connect == []
+
+
+def test_allow_hardware_in_a_scenario_file_is_refused_naming_the_key(hil, tmp_path, no_connect):
+    scenario = _plc_scenario(tmp_path, 'kind = "plc"\nplc_url = "tcp://192.168.1.5:502"\nallow_hardware = true\n')
+    result = hil("run", scenario, "--no-record")
+    assert result.code == 2
+    assert result.err.strip() == (f"hil: error: {scenario}: backend.allow_hardware: not a scenario setting; "
+                                  "pass --allow-hardware on the command line")
+    assert no_connect == []
 
 
 def test_interrupted_run_leaves_a_complete_recording(tmp_path):

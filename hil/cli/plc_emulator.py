@@ -25,6 +25,8 @@ def register(subparsers) -> None:
         "exception. Runs until Ctrl-C (or --duration-s).",
     )
     parser.add_argument("--host", default="127.0.0.1", help="TCP address to bind (default 127.0.0.1)")
+    parser.add_argument("--allow-remote", action="store_true",
+                        help="serve on a non-loopback address (other machines can then move this emulator's axes)")
     parser.add_argument("--port", type=int, default=5020, help="TCP port (default 5020; 0 picks a free one)")
     parser.add_argument("--serial", metavar="PORT", help="serve Modbus RTU/ASCII on this serial port instead of TCP")
     parser.add_argument("--framer", choices=("rtu", "ascii"), help="serial framing (default rtu)")
@@ -48,6 +50,8 @@ def _check(args) -> None:
             raise ConfigError(f"{given[0]}: needs --serial PORT")
         if not 0 <= args.port <= 65535:
             raise ConfigError(f"--port {args.port}: must be within 0..65535")
+        if not args.allow_remote and not PlcUrl("tcp", args.host).is_loopback:
+            raise ConfigError(f"--host {args.host}: not a loopback address; pass --allow-remote to serve other machines")
     if not 1 <= args.station <= 247:
         raise ConfigError(f"--station {args.station}: must be within 1..247")
     if args.baud is not None and not 300 <= args.baud <= 921600:

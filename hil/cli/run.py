@@ -56,8 +56,25 @@ def scenario_for_run(args) -> Scenario:
     if args.backend is not None:
         updates["backend.kind"] = args.backend
     if args.plc is not None:
+        _check_plc_needs_plc_backend(args, scenario)
         updates["backend.plc_url"] = args.plc
     return scenario.with_updates(updates) if updates else scenario
+
+
+def _check_plc_needs_plc_backend(args, scenario: Scenario) -> None:
+    # Without this, a sim scenario given --plc would quietly run the simulation the user did not ask for.
+    if args.backend == "sim":
+        fail("--plc: needs --backend plc (--backend is sim)")
+    if args.backend is None and scenario.backend.kind != "plc":
+        fail(f"--plc: needs --backend plc (the scenario's backend is {scenario.backend.kind})")
+
+
+def _check_hardware_allowed(args, scenario: Scenario) -> None:
+    """Refuse a non-loopback PLC without --allow-hardware (the only way to allow one), before anything connects."""
+    if scenario.backend.kind == "plc" and scenario.backend.plc_url:
+        from hil.plc.client import checked_plc_url
+
+        checked_plc_url(scenario.backend.plc_url, allow_hardware=args.allow_hardware)
 
 
 def print_report(data: dict) -> None:
@@ -94,19 +111,15 @@ def run(args) -> int:
     from hil.runner import execute_run  # imports pybullet, OpenCV and rerun: only when running
 
     scenario = scenario_for_run(args)
+    _check_hardware_allowed(args, scenario)
     feasibility = check_scenario(scenario, suggest=False)
     if not feasibility.feasible:
         failing = [c.cell.index for c in feasibility.cells if c.violations] or ["shared poses"]
         console.print(f"[red]refused[/red]: {scenario.name} has unreachable targets (cells {failing}); "
                       f"run `hil validate` for details. Nothing moved.")
         return EXIT_NEGATIVE
-    if scenario.backend.kind == "plc":
-        if scenario.backend.plc_url:
-            from hil.plc.client import checked_plc_url
-
-            checked_plc_url(scenario.backend.plc_url, allow_hardware=args.allow_hardware or scenario.backend.allow_hardware)
-        if not _dry_run_passes(scenario):
-            return EXIT_NEGATIVE
+    if scenario.backend.kind == "plc" and not _dry_run_passes(scenario):
+        return EXIT_NEGATIVE
     with ExitStack() as stack:
         progress = stack.enter_context(
             Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
