@@ -229,6 +229,9 @@ class CellRun:
             self._place_all()
         except _Abort:
             pass  # the fault is in the report and the arm has stopped; judge what was placed
+        except BackendError as exc:  # lost between phases (valve, switch, position): as lost during one
+            self._fault(None, "plc_comm_loss", f"{exc}; the PLC watchdog stops the axes, re-home before restarting",
+                        recovery="stop")
         self._judge_stack()
         self.report.sim_time_s = self.world.time_s
         self.report.wall_time_s = time.perf_counter() - wall_start
@@ -363,6 +366,7 @@ class CellRun:
     def _watch(self, sample: TrackingSample, switch_made: bool) -> None:
         """Stop the arm when the carried box is lost or an axis does not follow the plan."""
         excess = np.abs(np.asarray(sample.q_measured) - np.asarray(sample.q_planned)) / self._following_limit
+        self.report.following_ratio_max = max(self.report.following_ratio_max, float(excess.max()))
         if self._carrying and not switch_made:
             self._carrying = False
             self.backend.stop()

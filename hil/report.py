@@ -51,6 +51,10 @@ class RunReport:
     wall_time_s: float = 0.0
     recording: str | None = None
     control_samples: int = 0
+    #: Worst following error over every control sample, as a share of the axis' following limit.
+    following_ratio_max: float = 0.0
+    #: The PLC link's figures (segment time, heartbeat gaps, polls) on the PLC backend; None otherwise.
+    plc_link: dict | None = None
 
     @property
     def succeeded(self) -> bool:
@@ -81,4 +85,6 @@ class RunReport:
             "wall_time_s": round(self.wall_time_s, 3),
             "recording": self.recording,
             "control_samples": self.control_samples,
+            "following_ratio_max": round(self.following_ratio_max, 4),
+            "plc_link": self.plc_link,
         }

@@ -15,9 +15,11 @@ import numpy as np
 
 from hil.cell import CellRun, ProgressHook
 from hil.config import Scenario
+from hil.errors import PlanningError
 from hil.faults import FaultInjector
+from hil.plc.client import PlcError, PlcNotHome
 from hil.recording import default_recording_path, open_recorder, sigterm_raises
-from hil.report import RunReport
+from hil.report import Fault, RunReport
 from hil.vision.evaluate import scenario_calibration
 from hil.vision.rig import CameraRig
 
@@ -41,7 +43,7 @@ def open_backend(scenario: Scenario, rng: np.random.Generator, recorder, *, gui:
 
         traffic = _TrafficLog(recorder)
         backend = PlcBackend.connect(scenario, rng, url=scenario.backend.plc_url, on_traffic=traffic,
-                                     allow_hardware=allow_hardware or scenario.backend.allow_hardware, gui=gui)
+                                     allow_hardware=allow_hardware, gui=gui)
         traffic.world = backend.world
         backend.on_pulses = recorder.pulses
         return backend
@@ -74,17 +76,36 @@ def execute_run(
     with ExitStack() as stack:
         stack.enter_context(sigterm_raises())
         recorder = stack.enter_context(open_recorder(path, scenario, seed=scenario.seed, backend=scenario.backend.kind))
-        backend = open_backend(scenario, world_rng, recorder, gui=gui, allow_hardware=allow_hardware)
+        try:
+            backend = open_backend(scenario, world_rng, recorder, gui=gui, allow_hardware=allow_hardware)
+        except (PlcError, PlanningError) as exc:
+            return _not_started(scenario, recorder, exc, path, wall_start)
         stack.callback(backend.close)
         stack.callback(_stop_quietly, backend)  # runs before close: never leave an axis moving
         FaultInjector.attach(scenario, backend, rig)
         cell = CellRun(scenario, backend.world, backend, calibration, camera_rng, recorder=recorder, blend=blend,
                        on_progress=on_progress, rig=rig)
         report = cell.run()
+        if scenario.backend.kind == "plc":
+            report.plc_link = backend.link_figures()
         report.wall_time_s = time.perf_counter() - wall_start
         report.recording = None if path is None else str(path)
         data = report.to_json()
         recorder.verdict(backend.world.time_s, passed=report.succeeded, summary=_summary(data), report=data)
+    return report
+
+
+def _not_started(scenario: Scenario, recorder, exc: Exception, path: Path | None, wall_start: float) -> RunReport:
+    """The report (and the recording's last entries) of a run whose backend could not be opened: nothing moved."""
+    kind = "plc_not_home" if isinstance(exc, PlcNotHome) else "plc_connect"
+    report = RunReport(scenario=scenario.name, seed=scenario.seed, backend=scenario.backend.kind,
+                       boxes_requested=scenario.boxes.count)
+    report.faults.append(Fault(time_s=0.0, box=None, kind=kind, detail=f"{exc}; nothing moved", recovery="stop"))
+    report.wall_time_s = time.perf_counter() - wall_start
+    report.recording = None if path is None else str(path)
+    recorder.fault(0.0, kind, str(exc))
+    data = report.to_json()
+    recorder.verdict(0.0, passed=False, summary=_summary(data), report=data)
     return report
 
 

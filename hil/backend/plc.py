@@ -28,7 +28,7 @@ from hil.backend.base import BackendError, JointState, PhaseResult, SampleHook, 
 from hil.config import Scenario
 from hil.errors import PlanningError
 from hil.planning.profiles import PhaseProfile
-from hil.plc.client import PlcClient, PlcCommError, PlcError, PlcStatus, Traffic
+from hil.plc.client import PlcClient, PlcCommError, PlcError, PlcNotHome, PlcStatus, Traffic
 from hil.plc.driver import PHASE_GRACE_S, START_TOLERANCE_COUNTS, PlcAxisDriver
 from hil.plc.emulator import EmulatorThread
 from hil.plc.link import LinkReport, PlcLink
@@ -44,10 +44,6 @@ MAX_CATCHUP_STEPS = 48
 # A phase ending faster than this (m/s or rad/s) on some axis blends into the next one; below it,
 # the end velocity is rounding noise of a rest-to-rest profile.
 BLEND_SPEED_MIN = 1e-9
-
-
-class PlcNotHome(PlcError):
-    """The PLC's axes are referenced but stand away from the twin's home: the run cannot start there."""
 
 
 def blends(phase: PhaseProfile) -> bool:
@@ -123,10 +119,16 @@ class PlcBackend:
         """Wall-clock time since the backend was opened."""
         return self._clock() - self._t0_s
 
-    @property
-    def max_heartbeat_gap_s(self) -> float:
-        """The longest time between two heartbeats the link sent so far."""
-        return self.driver.client.max_heartbeat_gap_s
+    def link_figures(self) -> dict:
+        """The link's timing for the run report: segment time and its arithmetic, the watchdog, and the
+        longest heartbeat gap as sent (and, with the embedded emulator, as the PLC saw it)."""
+        figures = self.driver.timing.to_json() if self.driver.timing is not None else {}
+        figures["heartbeat_timeout_ms"] = self.driver.heartbeat_timeout_ms
+        figures["max_heartbeat_gap_ms"] = round(self.driver.client.max_heartbeat_gap_s * 1e3, 1)
+        if self._emulator is not None:
+            gap_s = self._emulator.call(lambda machine, now: machine.max_heartbeat_gap_s)
+            figures["plc_max_heartbeat_gap_ms"] = round(gap_s * 1e3, 1)
+        return figures
 
     def joint_state(self) -> JointState:
         """The PLC's last reported positions (velocities are not measured: zero)."""

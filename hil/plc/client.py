@@ -71,6 +71,10 @@ class PlcRejected(PlcError):
         self.result = result
 
 
+class PlcNotHome(PlcError):
+    """The PLC's axes are referenced but stand away from home: a run cannot start there."""
+
+
 class PlcFault(PlcError):
     """The PLC latched a fault (watchdog, E-stop, underrun, position mismatch)."""
 

@@ -22,6 +22,8 @@ unknown and raises; the PLC's watchdog stops the motors on its own if that reque
 
 from __future__ import annotations
 
+import math
+import statistics
 import time
 from collections import deque
 from collections.abc import Callable
@@ -34,7 +36,15 @@ from hil.errors import PlanningError
 from hil.kinematics import load_geometry
 from hil.plc.client import PlcClient, PlcCommError, PlcError, PlcFault, PlcStatus
 from hil.plc.pulses import PulseScale, SegmentTable, count_limits, segment_table
-from hil.plc.registers import AXIS_NAMES, BANK_SEGMENTS, BANKS, AxisState
+from hil.plc.registers import (
+    AXIS_NAMES,
+    BANK_SEGMENTS,
+    BANKS,
+    MAX_SEGMENT_MS,
+    MAX_WRITE_WORDS,
+    SEGMENT_WORDS,
+    AxisState,
+)
 
 # A phase's first sample may round one count away from where the last phase ended (float noise at
 # an exact half count); the table then starts from the commanded count.
@@ -45,10 +55,60 @@ PHASE_GRACE_S = 2.0
 # downloaded and queued while this one still runs (more than a poll plus a table download on TCP).
 BLEND_LEAD_S = 0.1
 
+# A chunk's download may take at most this share of the chunk's motion time, so the next chunk is
+# always in the PLC before the running one ends, with the rest as margin for a busy PC.
+DOWNLOAD_SHARE = 0.5
+# The link must keep at least this share of its time free of polling for downloads.
+MIN_DOWNLOAD_TIME_SHARE = 0.2
+# Requests timed per figure when the link is measured at open.
+PROBES = 3
 # Progress of this many finished phases is kept for callers that look it up late.
 KEEP_PROGRESS = 16
 
 StatusHook = Callable[[PlcStatus], None]
+
+
+@dataclass(frozen=True)
+class LinkTiming:
+    """The link measured at open: a word's share of a full FC16 write, one poll, and the segment time chosen."""
+
+    write_s_per_word: float
+    poll_s_cost: float
+    poll_s: float
+    requested_segment_ms: int
+    segment_ms: int
+
+    def to_json(self) -> dict:
+        """For the run report: milliseconds and the chunk arithmetic."""
+        chunk_words = BANK_SEGMENTS * SEGMENT_WORDS
+        download_s = chunk_words * self.write_s_per_word / (1.0 - self.poll_s_cost / self.poll_s)
+        return {
+            "segment_ms": self.segment_ms,
+            "requested_segment_ms": self.requested_segment_ms,
+            "write_us_per_word": round(self.write_s_per_word * 1e6, 2),
+            "poll_ms": round(self.poll_s * 1e3, 1),
+            "poll_cost_ms": round(self.poll_s_cost * 1e3, 3),
+            "chunk_download_s": round(download_s, 4),
+            "chunk_motion_s": BANK_SEGMENTS * self.segment_ms / 1000.0,
+        }
+
+
+def segment_ms_for(write_s_per_word: float, poll_s_cost: float, poll_s: float, requested_ms: int) -> int:
+    """The shortest whole-ms segment time, at least `requested_ms`, whose chunk downloads within
+    DOWNLOAD_SHARE of its motion time while polls take `poll_s_cost` of every `poll_s`.
+
+    Per segment the link must send SEGMENT_WORDS words; with polls taking a share c = cost / period
+    of the link, a chunk of n segments needs n·SEGMENT_WORDS·w / (1 − c) seconds of wire and runs
+    n·T on the PLC, so T ≥ SEGMENT_WORDS·w / ((1 − c)·DOWNLOAD_SHARE)."""
+    free_share = 1.0 - poll_s_cost / poll_s
+    if free_share < MIN_DOWNLOAD_TIME_SHARE:
+        raise PlcError(f"a poll takes {poll_s_cost * 1e3:.1f} ms of every {poll_s * 1e3:.0f} ms: no time is left "
+                       "to stream segments; raise backend.poll_ms or use a faster link")
+    needed_ms = math.ceil(SEGMENT_WORDS * write_s_per_word / (free_share * DOWNLOAD_SHARE) * 1000.0 - 1e-9)
+    if needed_ms > MAX_SEGMENT_MS:
+        raise PlcError(f"the link needs {needed_ms} ms segments to stream (at most {MAX_SEGMENT_MS}): "
+                       "use Modbus RTU at 115200 baud or TCP")
+    return max(requested_ms, needed_ms)
 
 
 @dataclass(frozen=True)
@@ -99,6 +159,7 @@ class PlcAxisDriver:
         self._status: PlcStatus | None = None
         self.stop_requested = False
         self.positions_known = False
+        self.timing: LinkTiming | None = None
 
     @classmethod
     def from_scenario(cls, client: PlcClient, scenario: Scenario, **options) -> "PlcAxisDriver":
@@ -132,9 +193,30 @@ class PlcAxisDriver:
     # ------------------------------------------------------------ session
 
     def open(self) -> PlcStatus:
-        """Arm the watchdog, set the segment time, then `recover()`."""
+        """Arm the watchdog, `recover()`, measure the link and set the segment time it can stream."""
         self.client.configure(segment_ms=self.segment_ms, heartbeat_timeout_ms=self.heartbeat_timeout_ms)
-        return self.recover()
+        status = self.recover()
+        if not status.moving:
+            self.timing = self._measure_link()
+            if self.timing.segment_ms != self.segment_ms:
+                self.segment_ms = self.timing.segment_ms
+                self.client.configure(segment_ms=self.segment_ms, heartbeat_timeout_ms=self.heartbeat_timeout_ms)
+        return status
+
+    def _measure_link(self) -> LinkTiming:
+        """Time full FC16 writes into the idle bank and whole polls; choose the segment time from them."""
+        writes, polls = [], []
+        for _ in range(PROBES):
+            started = time.monotonic()
+            self.client.write_words(BANKS[0].d, [0] * MAX_WRITE_WORDS, kind="probe")
+            writes.append((time.monotonic() - started) / MAX_WRITE_WORDS)
+            started = time.monotonic()
+            self.client.heartbeat()
+            self._status = self.client.read_status()
+            polls.append(time.monotonic() - started)
+        word_s, poll_s_cost = statistics.median(writes), statistics.median(polls)
+        chosen = segment_ms_for(word_s, poll_s_cost, self.poll_s, self.segment_ms)
+        return LinkTiming(word_s, poll_s_cost, self.poll_s, self.segment_ms, chosen)
 
     def recover(self) -> PlcStatus:
         """Wait out a stop ramp, clear a latched fault, and adopt the PLC's positions when they are declared."""

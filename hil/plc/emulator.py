@@ -115,6 +115,8 @@ class MailboxMachine:
         self._vacuum_override: bool | None = None
         self._estop_ok = True
         self._heartbeat_changed_s = now_s
+        #: Longest time the PC heartbeat stood still while the watchdog was armed (s).
+        self.max_heartbeat_gap_s = 0.0
         self._last_cmd_seq = 0
         self._done_seq = 0
         self.started_at_s: float | None = None  # when the last immediate START began pulsing
@@ -163,6 +165,8 @@ class MailboxMachine:
         heartbeat = self._get("pc_heartbeat")
         self.d[d : last + 1] = values
         if self._get("pc_heartbeat") != heartbeat:
+            if self._get("heartbeat_timeout_ms") and self._fault == Fault.NONE:
+                self.max_heartbeat_gap_s = max(self.max_heartbeat_gap_s, now_s - self._heartbeat_changed_s)
             self._heartbeat_changed_s = now_s
         if self._get("cmd_seq") != self._last_cmd_seq:
             self._command(now_s)
