@@ -17,7 +17,7 @@ from hil.cell import CellRun, ProgressHook
 from hil.config import Scenario
 from hil.errors import PlanningError
 from hil.faults import FaultInjector
-from hil.plc.client import PlcError, PlcNotHome
+from hil.plc.client import PlcError, PlcFault, PlcNotHome
 from hil.recording import default_recording_path, open_recorder, sigterm_raises
 from hil.report import Fault, RunReport
 from hil.vision.evaluate import scenario_calibration
@@ -36,14 +36,14 @@ class _TrafficLog:
 
 
 def open_backend(scenario: Scenario, rng: np.random.Generator, recorder, *, gui: bool = False,
-                 allow_hardware: bool = False):
+                 allow_hardware: bool = False, reset_plc: bool = False):
     """The scenario's backend: `SimBackend`, or `PlcBackend` (embedded emulator when no `plc_url`)."""
     if scenario.backend.kind == "plc":
         from hil.backend.plc import PlcBackend
 
         traffic = _TrafficLog(recorder)
         backend = PlcBackend.connect(scenario, rng, url=scenario.backend.plc_url, on_traffic=traffic,
-                                     allow_hardware=allow_hardware, gui=gui)
+                                     allow_hardware=allow_hardware, reset_fault=reset_plc, gui=gui)
         traffic.world = backend.world
         backend.on_pulses = recorder.pulses
         return backend
@@ -65,6 +65,7 @@ def execute_run(
     blend: bool | None = None,
     gui: bool = False,
     allow_hardware: bool = False,
+    reset_plc: bool = False,
     on_progress: ProgressHook | None = None,
 ) -> RunReport:
     """Run the scenario. `record`: a path, True for `runs/TIME_NAME.rrd`, None/False for no recording."""
@@ -77,7 +78,8 @@ def execute_run(
         stack.enter_context(sigterm_raises())
         recorder = stack.enter_context(open_recorder(path, scenario, seed=scenario.seed, backend=scenario.backend.kind))
         try:
-            backend = open_backend(scenario, world_rng, recorder, gui=gui, allow_hardware=allow_hardware)
+            backend = open_backend(scenario, world_rng, recorder, gui=gui, allow_hardware=allow_hardware,
+                                   reset_plc=reset_plc)
         except (PlcError, PlanningError) as exc:
             return _not_started(scenario, recorder, exc, path, wall_start)
         stack.callback(backend.close)
@@ -97,13 +99,20 @@ def execute_run(
 
 def _not_started(scenario: Scenario, recorder, exc: Exception, path: Path | None, wall_start: float) -> RunReport:
     """The report (and the recording's last entries) of a run whose backend could not be opened: nothing moved."""
-    kind = "plc_not_home" if isinstance(exc, PlcNotHome) else "plc_connect"
+    detail = f"{exc}; nothing moved"
+    if isinstance(exc, PlcNotHome):
+        kind = "plc_not_home"
+    elif isinstance(exc, PlcFault):
+        kind = "plc_fault_at_start"
+        detail = f"{exc}, latched before this run; nothing moved: check the cell, then run again with --reset-plc"
+    else:
+        kind = "plc_connect"
     report = RunReport(scenario=scenario.name, seed=scenario.seed, backend=scenario.backend.kind,
                        boxes_requested=scenario.boxes.count)
-    report.faults.append(Fault(time_s=0.0, box=None, kind=kind, detail=f"{exc}; nothing moved", recovery="stop"))
+    report.faults.append(Fault(time_s=0.0, box=None, kind=kind, detail=detail, recovery="stop"))
     report.wall_time_s = time.perf_counter() - wall_start
     report.recording = None if path is None else str(path)
-    recorder.fault(0.0, kind, str(exc))
+    recorder.fault(0.0, kind, detail)
     data = report.to_json()
     recorder.verdict(0.0, passed=False, summary=_summary(data), report=data)
     return report

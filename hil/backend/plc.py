@@ -74,17 +74,18 @@ class PlcBackend:
         self._active: tuple[PhaseProfile, int] | None = None  # the running phase and its ticket
         self._ahead: tuple[PhaseProfile, int] | None = None  # the phase given ahead, and its ticket
         self._vacuum_fed: bool | None = None
+        link.reports()  # readings from before the PLC was opened (a fault since reset) are not this run's
         # Commanded (planned, at the PLC's time) vs reported pulse counts per sample, for the recording.
         self.on_pulses: Callable[[float, np.ndarray, tuple[int, ...]], None] | None = None
 
     @classmethod
     def connect(cls, scenario: Scenario, rng: np.random.Generator, *, url: str | None = None,
-                allow_hardware: bool = False, gui: bool = False, feeder: bool = True,
+                allow_hardware: bool = False, gui: bool = False, feeder: bool = True, reset_fault: bool = False,
                 on_traffic: Callable[[Traffic], None] | None = None) -> "PlcBackend":
         """Open the PLC at `url` (or an embedded emulator), arm it, and declare the twin's home if needed.
 
-        A PLC whose axes are referenced away from home is refused (`PlcNotHome`) before anything
-        moves. `on_traffic` sees every Modbus request (kind, latency) for the recording; it is
+        Before anything moves, a PLC whose axes are referenced away from home is refused
+        (`PlcNotHome`), and so is one with a fault latched (`PlcFault`) unless `reset_fault`. `on_traffic` sees every Modbus request (kind, latency) for the recording; it is
         called on the link's thread."""
         emulator = EmulatorThread.tcp().start() if url is None else None
         link = twin = None
@@ -93,7 +94,7 @@ class PlcBackend:
                                timeout_s=scenario.backend.response_timeout_ms / 1000.0, on_traffic=on_traffic)
             client.connect()
             link = PlcLink(PlcAxisDriver.from_scenario(client, scenario)).start()
-            status = link.call(lambda driver: driver.open())
+            status = link.call(lambda driver: driver.open(reset=reset_fault))
             twin = World(scenario, rng, gui=gui, feeder=feeder)
             home_q = twin.home_q()
             if AxisState.DISABLED in status.axis_states:
@@ -160,7 +161,8 @@ class PlcBackend:
         except PlcError as exc:
             if isinstance(exc, PlcCommError):
                 raise self._lost_link(exc) from None
-            return self._result(phase, started_s, np.zeros(4), 0, str(exc))
+            self._take_reports()  # a refusal or fault that dropped the queued motion says why better
+            return self._result(phase, started_s, np.zeros(4), 0, self._fault or str(exc))
         self._active = (phase, ticket)
         try:
             return self._run(phase, ticket, started_s, on_sample)

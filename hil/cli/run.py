@@ -29,6 +29,8 @@ def register(subparsers) -> None:
     parser.add_argument("--backend", choices=("sim", "plc"), default=None, help="default: the scenario's backend.kind")
     parser.add_argument("--plc", default=None, metavar="URL", help="PLC URL (tcp://HOST:PORT, rtu://PORT?baud=...)")
     parser.add_argument("--allow-hardware", action="store_true", help="allow a PLC that is not on loopback")
+    parser.add_argument("--reset-plc", action="store_true",
+                        help="clear a fault the PLC latched before this run (after checking the cell)")
     parser.add_argument("--seed", type=int, default=None, help="override the scenario seed")
     parser.add_argument("--boxes", type=int, default=None, metavar="N", help="place only the first N boxes")
     parser.add_argument("--no-blend", action="store_true", help="stop at every approach point")
@@ -103,7 +105,8 @@ def print_report(data: dict) -> None:
         table.add_row(name, value)
     console.print(table)
     for fault in data["faults"]:
-        console.print(f"[yellow]fault[/yellow] t = {fault['time_s']:.2f} s, box {fault['box']}: {fault['kind']}: {fault['detail']}")
+        box = "" if fault["box"] is None else f", box {fault['box']}"
+        console.print(f"[yellow]fault[/yellow] t = {fault['time_s']:.2f} s{box}: {fault['kind']}: {fault['detail']}")
 
 
 def run(args) -> int:
@@ -137,6 +140,7 @@ def run(args) -> int:
             blend=False if args.no_blend else None,
             gui=args.gui,
             allow_hardware=args.allow_hardware,
+            reset_plc=args.reset_plc,
             on_progress=on_progress,
         )
     data = report.to_json()

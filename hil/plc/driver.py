@@ -192,9 +192,14 @@ class PlcAxisDriver:
 
     # ------------------------------------------------------------ session
 
-    def open(self) -> PlcStatus:
-        """Arm the watchdog, `recover()`, measure the link and set the segment time it can stream."""
+    def open(self, *, reset: bool = False) -> PlcStatus:
+        """Arm the watchdog, `recover()`, measure the link and set the segment time it can stream.
+
+        A fault latched before this session raises `PlcFault` unless `reset` asks to clear it."""
         self.client.configure(segment_ms=self.segment_ms, heartbeat_timeout_ms=self.heartbeat_timeout_ms)
+        found = self.client.read_status()
+        if found.faulted and not reset:
+            raise PlcFault(found)
         status = self.recover()
         if not status.moving:
             self.timing = self._measure_link()

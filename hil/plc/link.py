@@ -24,6 +24,7 @@ next report's `refusal`; the link goes on polling.
 from __future__ import annotations
 
 import queue
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -39,6 +40,11 @@ T = TypeVar("T")
 # How long a caller waits for a call to be served before the link is taken to be hung; far more
 # than the longest exchange (a stop ramp wait in `recover`, plus reply timeouts).
 CALL_TIMEOUT_S = 20.0
+# The interpreter hands over between threads at least this often while the link is open (Python's
+# default is 5 ms). A Modbus exchange needs the interpreter a dozen times (send, select, read,
+# decode); against CPU-bound Python on another thread each hand-over waits a full interval, and at
+# 5 ms that alone stretched heartbeat gaps to 250 ms under stress.
+SWITCH_INTERVAL_S = 0.001
 # Reports kept for a consumer that does not read them (older ones are dropped first).
 MAX_REPORTS = 2000
 
@@ -63,11 +69,13 @@ class PlcLink:
         self._latest: LinkReport | None = None
         self._thread = threading.Thread(target=self._serve, name="plc-link", daemon=True)
         self._closing = False
+        self._switch_interval_s = sys.getswitchinterval()
         self.error: PlcError | None = None
         driver.client.keepalive_s = self.poll_s
 
     def start(self) -> "PlcLink":
         """Start servicing the driver; returns self."""
+        sys.setswitchinterval(min(self._switch_interval_s, SWITCH_INTERVAL_S))
         self._thread.start()
         return self
 
@@ -112,6 +120,7 @@ class PlcLink:
         elif not self._closing:
             self._closing = True
             self.driver.close()
+        sys.setswitchinterval(self._switch_interval_s)
 
     # ------------------------------------------------------------ the link thread
 

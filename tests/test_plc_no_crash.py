@@ -1,0 +1,95 @@
+"""Every PLC-side condition ends a `hil run` in a reported fault, the JSON report and a complete recording
+(exit 1), never a traceback: refused commands, a PLC away from home or with a latched fault, no PLC at all."""
+
+import socket
+
+import numpy as np
+import pytest
+
+from hil.config import load_scenario
+from hil.planning.plan import MotionPlanner
+from hil.plc.client import PlcClient
+from hil.plc.emulator import EmulatorThread
+from hil.plc.pulses import PulseScale
+from hil.plc.registers import CommandResult, Fault
+from hil.recording import summarize_recording
+
+
+@pytest.fixture
+def emulator():
+    with EmulatorThread.tcp() as running:
+        yield running
+
+
+def _run_refused(hil, tmp_path, url: str, *extra: str):
+    """`hil run smoke --boxes 1` on the PLC at `url`: exit 1, its faults, and the recording read back."""
+    path = tmp_path / "run.rrd"
+    result = hil("run", "smoke", "--boxes", "1", "--backend", "plc", "--plc", url, "--save", str(path), *extra,
+                 json=True)
+    assert result.code == 1, result.out
+    assert "Traceback" not in result.out + result.err
+    summary = summarize_recording(path)
+    assert summary["complete"]
+    assert any("verdict" in event["text"].lower() or "placed" in event["text"] for event in summary["events"])
+    return result.data, summary
+
+
+@pytest.mark.parametrize(("refusal", "kind"), [
+    (CommandResult.NOT_READY, "motion_fault"),
+    (CommandResult.QUEUE_FULL, "motion_fault"),
+    (CommandResult.BAD_TABLE, "motion_fault"),
+    (CommandResult.POSITION_MISMATCH, "plc_following_error"),  # the counters disagree with the PC's
+])
+def test_a_refused_start_ends_in_a_fault_with_the_report_and_the_recording(hil, tmp_path, emulator, refusal, kind):
+    machine = emulator.emulator.machine
+    machine._start = lambda now_s: refusal  # the PLC program answers every START with this
+    data, _ = _run_refused(hil, tmp_path, emulator.url)
+    assert [fault["kind"] for fault in data["faults"]] == [kind]
+    assert refusal.name in data["faults"][0]["detail"]
+    assert data["boxes_placed"] == 0
+    assert not emulator.call(lambda m, now: m.state.name == "DISCRETE_MOTION")  # nothing left moving
+
+
+def test_a_plc_standing_away_from_home_is_refused_before_anything_moves(hil, tmp_path, emulator):
+    scenario = load_scenario("smoke")
+    home = PulseScale.from_motors(scenario.motors).counts(MotionPlanner(scenario).home_state().q)
+    away = home + np.array([40500, 0, 0, 0])
+    with PlcClient(emulator.url) as client:
+        client.set_position(away)
+    data, summary = _run_refused(hil, tmp_path, emulator.url)
+    assert [fault["kind"] for fault in data["faults"]] == ["plc_not_home"]
+    assert "z 40500 pulses off" in data["faults"][0]["detail"] and "restart" in data["faults"][0]["detail"]
+    assert emulator.call(lambda m, now: tuple(m.position())) == tuple(away)  # nothing moved
+    assert summary["entities"].get("plots/plc/latency_ms/status", 0) >= 1
+
+
+def test_a_fault_latched_before_the_run_is_refused_until_reset_plc_asks_to_clear_it(hil, tmp_path, emulator):
+    emulator.call(lambda m, now: m.set_input("estop_ok", False, now))
+    emulator.call(lambda m, now: m.set_input("estop_ok", True, now))  # E-stop released, fault still latched
+    data, _ = _run_refused(hil, tmp_path, emulator.url)
+    assert [fault["kind"] for fault in data["faults"]] == ["plc_fault_at_start"]
+    assert "ESTOP" in data["faults"][0]["detail"] and "--reset-plc" in data["faults"][0]["detail"]
+    assert emulator.call(lambda m, now: m.fault) == Fault.ESTOP  # not cleared behind the user's back
+
+    result = hil("run", "smoke", "--boxes", "1", "--backend", "plc", "--plc", emulator.url, "--reset-plc",
+                 "--no-record", json=True)
+    assert result.code == 0, result.out
+    assert result.data["faults"] == [] and result.data["boxes_placed"] == 1
+
+
+def _free_port(family=socket.AF_INET, host="127.0.0.1") -> int:
+    with socket.socket(family, socket.SOCK_STREAM) as probe:
+        probe.bind((host, 0))
+        return probe.getsockname()[1]
+
+
+@pytest.mark.parametrize("url", [f"tcp://127.0.0.1:{_free_port()}", "tcp://[::1]:{port}"])
+def test_no_plc_listening_ends_in_a_connect_fault_with_the_report_and_the_recording(hil, tmp_path, url):
+    if "{port}" in url:
+        try:
+            url = url.format(port=_free_port(socket.AF_INET6, "::1"))
+        except OSError:
+            url = url.format(port=_free_port())  # no IPv6 loopback here: the address still fails the same way
+    data, _ = _run_refused(hil, tmp_path, url)
+    assert [fault["kind"] for fault in data["faults"]] == ["plc_connect"]
+    assert "cannot open" in data["faults"][0]["detail"]
