@@ -1,10 +1,17 @@
-"""The PLC link: latency, poll rate, command-to-first-pulse, table download, and sim vs emulated PLC.
+"""The PLC link: latency, poll rate, command-to-first-pulse, table download, sim vs emulated PLC, and stress.
 
 Measured against the emulator on loopback Modbus TCP and on Modbus RTU through a pty pair (a pty
 has no baud-rate delay, so the RTU figures are the software's own; the link-timing table prints
-what the wire adds at real baud rates).
+what the wire adds at real baud rates). The client keeps the heartbeat going between requests,
+so the watchdog stays armed throughout.
+
+`--stress N` runs the smoke scenario N times per transport with a CPU burner on every core and
+every image processing and box planning call of the cell stalled `--stall-s` seconds, and prints
+how many runs were clean (valid stack, no fault), the longest heartbeat gap (as the PLC saw it)
+against the watchdog, and the worst following error as a share of its limit.
 
     python tools/bench_plc.py [--requests 300] [--boxes 1] [--no-runs]
+    python tools/bench_plc.py --stress 20 [--stress-rtu 10] [--stall-s 1.5]
 """
 
 from __future__ import annotations
@@ -16,15 +23,19 @@ import numpy as np
 
 from hil.backend.plc import PlcBackend
 from hil.backend.sim import SimBackend
-from hil.config import load_scenario
+from hil.config import Scenario, load_scenario
 from hil.planning.plan import plan_scenario
 from hil.plc.client import PlcClient
 from hil.plc.emulator import EmulatorThread
 from hil.plc.pty import PtyPair
 from hil.plc.pulses import segment_table
 from hil.plc.registers import BANKS, MAX_WRITE_WORDS, SEGMENT_WORDS, STATUS_WORDS
+from hil.runner import execute_run
+from hil.stress import cpu_burners, stalled_cell
 
 SEGMENT_MS = 10
+# Heartbeat period of the measuring client: well inside the 2 s watchdog it arms.
+KEEPALIVE_S = 0.05
 
 
 # ---------------------------------------------------------------- link arithmetic
@@ -74,6 +85,7 @@ def _percentiles_ms(values_s: list[float]) -> str:
 def measure_link(name: str, url: str, emulator: EmulatorThread, requests: int) -> None:
     """Round trip, poll rate, command-to-first-pulse and table download on one link."""
     with PlcClient(url) as client:
+        client.keepalive_s = KEEPALIVE_S
         client.configure(segment_ms=SEGMENT_MS, heartbeat_timeout_ms=2000)
         trips = []
         for _ in range(requests):
@@ -141,13 +153,66 @@ def compare_runs(boxes: int) -> None:
         plc.close()
 
 
+# ---------------------------------------------------------------- stress
+
+
+def _stress_run(scenario: Scenario, transport: str) -> tuple[dict, float]:
+    """One smoke run on the emulator over `transport`; its report and the PLC's longest heartbeat gap (s)."""
+    if transport == "TCP":
+        with EmulatorThread.tcp() as emulator:
+            report = execute_run(scenario.with_updates({"backend.plc_url": emulator.url}), record=None)
+            return report.to_json(), emulator.call(lambda machine, now: machine.max_heartbeat_gap_s)
+    with PtyPair() as pty, EmulatorThread.serial(pty.b_path) as emulator:
+        url = emulator.url.replace(pty.b_path, pty.a_path)
+        report = execute_run(scenario.with_updates({"backend.plc_url": url}), record=None)
+        return report.to_json(), emulator.call(lambda machine, now: machine.max_heartbeat_gap_s)
+
+
+def stress(runs: dict[str, int], stall_s: float, burners: int | None) -> int:
+    """Smoke runs under CPU burners and cell stalls per transport; 0 when every run was clean."""
+    scenario = load_scenario("smoke").with_updates({"backend.kind": "plc"})
+    watchdog_ms = scenario.backend.heartbeat_timeout_ms
+    failed = 0
+    with cpu_burners(burners) as pids:
+        print(f"stress: {len(pids)} CPU burner(s), cell stalls {stall_s:g} s per image and per box plan, "
+              f"watchdog {watchdog_ms:.0f} ms")
+        for transport, count in runs.items():
+            clean, gaps_ms, ratios, walls = 0, [], [], []
+            for index in range(count):
+                started = time.perf_counter()
+                with stalled_cell(stall_s):
+                    data, gap_s = _stress_run(scenario, transport)
+                walls.append(time.perf_counter() - started)
+                ok = data["faults"] == [] and data["stack_valid"] and data["boxes_placed"] == data["boxes_requested"]
+                clean += ok
+                gaps_ms.append(gap_s * 1000.0)
+                ratios.append(data["following_ratio_max"])
+                detail = "" if ok else "  " + "; ".join(f"{f['kind']}: {f['detail']}" for f in data["faults"])
+                print(f"  {transport} run {index + 1:2d}: {'clean' if ok else 'FAILED'}  heartbeat gap "
+                      f"{gaps_ms[-1]:6.1f} ms  following {ratios[-1]:.3f} of limit  wall {walls[-1]:5.1f} s{detail}",
+                      flush=True)
+            failed += count - clean
+            print(f"{transport}: {clean}/{count} clean; longest heartbeat gap {max(gaps_ms):.1f} ms "
+                  f"({max(gaps_ms) / watchdog_ms:.2f} of the watchdog); worst following error {max(ratios):.3f} "
+                  f"of its limit; wall {np.mean(walls):.1f} s per run")
+    return 0 if failed == 0 else 1
+
+
 def main(argv: list[str] | None = None) -> int:
     """Print the figures."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--requests", type=int, default=300, help="status reads per round-trip figure")
     parser.add_argument("--boxes", type=int, default=1, help="boxes in the sim vs PLC comparison")
     parser.add_argument("--no-runs", action="store_true", help="skip the sim vs PLC comparison")
+    parser.add_argument("--stress", type=int, default=None, metavar="N",
+                        help="instead: N smoke runs per transport under CPU burners and cell stalls")
+    parser.add_argument("--stress-rtu", type=int, default=None, metavar="M", help="RTU runs with --stress (default N)")
+    parser.add_argument("--stall-s", type=float, default=1.5, help="stall per image and per box plan (default 1.5)")
+    parser.add_argument("--burners", type=int, default=None, help="CPU burners with --stress (default: one per core)")
     args = parser.parse_args(argv)
+    if args.stress is not None:
+        rtu = args.stress if args.stress_rtu is None else args.stress_rtu
+        return stress({"TCP": args.stress, "RTU": rtu}, args.stall_s, args.burners)
     print_link_table()
     with EmulatorThread.tcp() as emulator:
         measure_link("TCP loopback", emulator.url, emulator, args.requests)

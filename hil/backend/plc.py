@@ -153,9 +153,7 @@ class PlcBackend:
             return self._result(phase, started_s, np.zeros(4), 0, self._fault)
         self._stop_requested = False
         try:
-            ticket = self._start(phase)
-            if then is not None:
-                self._ahead = (then, self._submit(then, armed=blends(phase)))
+            ticket = self._queue(phase, then)
         except PlanningError as exc:
             raise PlanningError(f"box {phase.box}, {phase.name}: {exc}") from None
         except PlcError as exc:
@@ -169,21 +167,33 @@ class PlcBackend:
         finally:
             self._active = None
 
-    def _start(self, phase: PhaseProfile) -> int:
-        """The ticket of `phase` on the link, armed: the one given ahead, or a new one."""
-        ahead, self._ahead = self._ahead, None
-        if ahead is not None and ahead[0] is phase:
-            self.link.call(lambda driver: driver.arm(ahead[1]))
-            return ahead[1]
-        if ahead is not None:
-            self.link.call(lambda driver: driver.discard_unarmed())
-        return self._submit(phase, armed=True)
+    def _queue(self, phase: PhaseProfile, then: PhaseProfile | None) -> int:
+        """Arm `phase` on the link (the one given ahead, or a new one) and give `then` ahead; returns the ticket.
 
-    def _submit(self, phase: PhaseProfile, *, armed: bool) -> int:
+        Both in one call, so the link sees a blend's successor before it starts the blend."""
+        ahead, self._ahead = self._ahead, None
+        reuse = ahead is not None and ahead[0] is phase
+        samples = None if reuse else self._samples(phase)
+        then_samples = None if then is None else self._samples(then)
+
+        def queue(driver: PlcAxisDriver) -> tuple[int, int | None]:
+            if ahead is not None and not reuse:
+                driver.discard_unarmed()
+            ticket = ahead[1] if reuse else driver.begin_phase(samples, continues=blends(phase))
+            driver.arm(ticket)
+            if then is None:
+                return ticket, None
+            return ticket, driver.begin_phase(then_samples, continues=blends(then), armed=blends(phase))
+
+        ticket, then_ticket = self.link.call(queue)
+        if then is not None:
+            self._ahead = (then, then_ticket)
+        return ticket
+
+    def _samples(self, phase: PhaseProfile) -> np.ndarray:
+        """The phase's planned joint positions at the PLC's segment boundaries."""
         t = segment_times_s(phase.duration_s, self.driver.segment_ms)
-        q_samples = phase.at_time(np.minimum(t, phase.duration_s))[0]
-        continues = blends(phase)
-        return self.link.call(lambda driver: driver.begin_phase(q_samples, continues=continues, armed=armed))
+        return phase.at_time(np.minimum(t, phase.duration_s))[0]
 
     def _run(self, phase: PhaseProfile, ticket: int, started_s: float, on_sample: SampleHook | None) -> PhaseResult:
         worst, samples = np.zeros(4), 0
@@ -294,10 +304,10 @@ class PlcBackend:
         for report in reports:
             status = report.status
             self._q = self.driver.joint_positions(status)
-            if report.refusal and self._fault is None:
+            if status.faulted and (self._fault is None or self._fault.startswith("PLC refused")):
+                self._fault = f"PLC fault {status.fault.name}"  # the cause of a refusal that came with it
+            elif report.refusal and self._fault is None:
                 self._fault = report.refusal
-            if status.faulted and self._fault is None:
-                self._fault = f"PLC fault {status.fault.name}"
         if self.link.error is not None and not self._lost:
             raise self._lost_link(self.link.error)
         return reports

@@ -65,8 +65,10 @@ class PlcCommError(PlcError):
 class PlcRejected(PlcError):
     """The PLC refused a command (`result` says why)."""
 
-    def __init__(self, command: Command, result: CommandResult):
-        super().__init__(f"PLC refused {command.name}: {result.name}")
+    def __init__(self, command: Command, result: CommandResult, status: "PlcStatus | None" = None):
+        state = "" if status is None else (
+            f" (fault {status.fault.name}, axes {', '.join(sorted({s.name for s in status.axis_states}))})")
+        super().__init__(f"PLC refused {command.name}: {result.name}{state}")
         self.command = command
         self.result = result
 
@@ -419,7 +421,7 @@ class PlcClient:
                 raise PlcCommError(f"{command.name}: no acknowledgement within {self._ack_timeout_s:.1f} s")
             time.sleep(0.002)
         if status.cmd_result != CommandResult.ACCEPTED:
-            raise PlcRejected(command, status.cmd_result)
+            raise PlcRejected(command, status.cmd_result, status)
         return status
 
     def write_table(self, bank: Bank, table: SegmentTable) -> None:

@@ -340,17 +340,28 @@ class PlcAxisDriver:
     def _feed(self) -> None:
         """Download (and start, when armed) chunks in order while a bank is free."""
         while True:
-            phase = next((p for p in self._phases if p.chunks), None)
-            if phase is None:
+            phases = [p for p in self._phases if p.chunks]
+            if not phases:
                 return
-            if not phase.staged:
-                if len(self._in_flight) >= len(BANKS):
-                    return
-                self.client.write_table(BANKS[self._next_bank], phase.chunks[0])
-                phase.staged = True
+            phase = phases[0]
+            if not phase.staged and not self._stage(phase, BANKS[self._next_bank]):
+                return
             if not phase.armed:
                 return
+            if phase.continues and len(phase.chunks) == 1 and len(phases) > 1 and not phases[1].staged:
+                # A blend runs into the next phase without a pause: have that one in the PLC before
+                # this one starts, so even a short blend cannot end before its successor arrives.
+                self._stage(phases[1], BANKS[self._next_bank ^ 1])
             self._start_staged(phase)
+
+    def _stage(self, phase: _Phase, bank) -> bool:
+        """Download the phase's next chunk into `bank` when one is free; False when none is."""
+        staged = sum(p.staged for p in self._phases)
+        if len(self._in_flight) + staged >= len(BANKS):
+            return False
+        self.client.write_table(bank, phase.chunks[0])
+        phase.staged = True
+        return True
 
     def _start_staged(self, phase: _Phase) -> None:
         chunk = phase.chunks.popleft()

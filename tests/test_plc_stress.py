@@ -1,0 +1,103 @@
+"""HIL on a slow, busy PC: the smoke run over TCP and RTU with every core burning and the cell's image
+processing and planning stalled 1.5 s per call, and the watchdog still tripping when the PC process dies.
+
+The link's thread keeps the heartbeat going through the stalls; the PLC's own view of the longest
+heartbeat gap (the emulator measures it) must stay well inside the watchdog time.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from hil.plc.emulator import EmulatorThread
+from hil.plc.pty import PtyPair
+from hil.plc.registers import AxisState, Fault
+from hil.stress import cpu_burners, stalled_cell
+
+WATCHDOG_MS = 500
+STALL_S = 1.5
+# Heartbeat gaps the PLC may see under stress: half the watchdog, so a PC twice as slow again still holds.
+GAP_LIMIT_MS = WATCHDOG_MS / 2
+
+
+def _clean(data):
+    assert data["faults"] == [], data["faults"]
+    assert (data["boxes_placed"], data["stack_valid"]) == (3, True)
+    assert data["following_ratio_max"] < 1.0
+    assert data["plc_link"]["heartbeat_timeout_ms"] == WATCHDOG_MS
+
+
+def test_smoke_over_tcp_is_fault_free_under_cpu_burners_and_cell_stalls(hil):
+    with cpu_burners(), stalled_cell(STALL_S):
+        result = hil("run", "smoke", "--backend", "plc", "--no-record", json=True)
+    assert result.code == 0, result.out
+    _clean(result.data)
+    assert result.data["plc_link"]["plc_max_heartbeat_gap_ms"] < GAP_LIMIT_MS
+
+
+def test_smoke_over_rtu_is_fault_free_under_cpu_burners_and_cell_stalls(hil):
+    with PtyPair() as pty, EmulatorThread.serial(pty.b_path) as emulator:
+        url = emulator.url.replace(pty.b_path, pty.a_path)
+        with cpu_burners(), stalled_cell(STALL_S):
+            result = hil("run", "smoke", "--backend", "plc", "--plc", url, "--no-record", json=True)
+        plc_gap_s = emulator.call(lambda machine, now: machine.max_heartbeat_gap_s)
+    assert result.code == 0, result.out
+    _clean(result.data)
+    assert plc_gap_s * 1000 < GAP_LIMIT_MS
+
+
+# A PC process that opens the PLC, starts a 6 s move on the link's thread and then only sleeps: the
+# link alone keeps the PLC alive until the process is killed or frozen.
+_PC = """
+import sys, time
+import numpy as np
+from hil.config import load_scenario
+from hil.planning.plan import MotionPlanner
+from hil.plc.client import PlcClient
+from hil.plc.driver import PlcAxisDriver
+from hil.plc.link import PlcLink
+from hil.plc.pulses import segment_times_s
+
+scenario = load_scenario("smoke")
+client = PlcClient(sys.argv[1])
+client.connect()
+link = PlcLink(PlcAxisDriver.from_scenario(client, scenario)).start()
+link.call(lambda driver: driver.open())
+home = MotionPlanner(scenario).home_state().q
+link.call(lambda driver: driver.declare_position(home))
+t = segment_times_s(6.0, link.driver.segment_ms)[:, None] / 6.0
+samples = home + (10 * t**3 - 15 * t**4 + 6 * t**5) * np.array([0.0, 1.0, 0.0, 0.0])
+link.call(lambda driver: driver.begin_phase(samples))
+print("moving", flush=True)
+time.sleep(60)
+"""
+
+
+@pytest.mark.parametrize("death", [signal.SIGKILL, signal.SIGSTOP], ids=["killed", "frozen"])
+def test_the_watchdog_trips_when_the_pc_process_dies(death):
+    with EmulatorThread.tcp() as emulator:
+        pc = subprocess.Popen([sys.executable, "-c", _PC, emulator.url], stdout=subprocess.PIPE, text=True)
+        try:
+            assert pc.stdout.readline().strip() == "moving"
+            time.sleep(3 * WATCHDOG_MS / 1000)  # the PC's main thread sleeps; its link heartbeats
+            assert emulator.call(lambda m, now: (m.fault, m.state)) == (Fault.NONE, AxisState.DISCRETE_MOTION)
+            os.kill(pc.pid, death)
+            died_s = emulator.call(lambda m, now: now)
+            deadline_s = time.monotonic() + 5.0
+            while emulator.call(lambda m, now: m.fault) == Fault.NONE and time.monotonic() < deadline_s:
+                time.sleep(0.02)
+            fault, heard_s = emulator.call(lambda m, now: (m.fault, m._heartbeat_changed_s))
+            assert fault == Fault.WATCHDOG
+            # The last heartbeat came at most a poll period plus scheduling before the process died.
+            assert died_s - heard_s < 0.2
+        finally:
+            if death == signal.SIGSTOP:
+                os.kill(pc.pid, signal.SIGCONT)
+            pc.kill()
+            pc.wait()
+        time.sleep(1.0)  # the stop ramp runs out
+        assert emulator.call(lambda m, now: m.state) == AxisState.ERROR_STOP
