@@ -41,6 +41,8 @@ from hil.sim.world import World
 TWIN_OFFSET_GAIN = 0.25
 # Physics steps the twin may take in one catch-up; beyond that it drops wall time rather than stall.
 MAX_CATCHUP_STEPS = 48
+# Plan times tried across a reading's time uncertainty (odd: the stamp itself is one of them).
+WINDOW_SAMPLES = 9
 # A phase ending faster than this (m/s or rad/s) on some axis blends into the next one; below it,
 # the end velocity is rounding noise of a rest-to-rest profile.
 BLEND_SPEED_MIN = 1e-9
@@ -217,7 +219,8 @@ class PlcBackend:
                 return self._result(phase, started_s, worst, samples, "stopped on request")
             progress = self.link.latest.progress.get(ticket)
             if progress is not None and progress.done:
-                return self._result(phase, started_s, worst, samples, None)
+                fault = "the PLC dropped the queued motion" if progress.stopped else None
+                return self._result(phase, started_s, worst, samples, fault)
             if self.time_s > deadline_s:
                 self.stop()
                 self._settle()
@@ -232,11 +235,12 @@ class PlcBackend:
         if t_s < 0.0 or (t_s > phase.duration_s and blends(phase)):
             return None  # the counters still belong to the phase before, or already to the next one
         t_s = min(t_s, phase.duration_s)
-        planned = phase.at_time(t_s)[0]
+        measured = self.driver.joint_positions(report.status)
+        planned = _nearest_in_window(phase, t_s, report.status.read_uncertainty_s, measured)
         if self.on_pulses is not None:
             self.on_pulses(self.world.time_s, self.driver.scale.counts(planned), report.status.positions)
         return TrackingSample(time_s=report.status.read_at_s - self._t0_s, t_s=t_s, q_planned=planned,
-                              q_measured=self.driver.joint_positions(report.status))
+                              q_measured=measured)
 
     def set_vacuum(self, on: bool) -> None:
         """Switch the PLC's vacuum valve output (the twin's valve follows it)."""
@@ -380,6 +384,17 @@ class PlcBackend:
         return PhaseResult(box=phase.box, name=phase.name, started_s=started_s, ended_s=self.time_s,
                            completed=fault is None, max_tracking_error=worst, samples=samples, fault=fault)
 
+
+
+def _nearest_in_window(phase: PhaseProfile, t_s: float, uncertainty_s: float, measured: np.ndarray) -> np.ndarray:
+    """Per axis, the planned position nearest to the reading within its time uncertainty.
+
+    The PLC took the reading somewhere in `t_s` ± `uncertainty_s` (half the round trip: a reply
+    held up at either end widens it), so only what no time in that window explains is an error."""
+    times = np.clip(t_s + uncertainty_s * np.linspace(-1.0, 1.0, WINDOW_SAMPLES), 0.0, phase.duration_s)
+    planned = phase.at_time(times)[0]  # (WINDOW_SAMPLES, 4)
+    nearest = np.argmin(np.abs(planned - measured), axis=0)
+    return planned[nearest, np.arange(planned.shape[1])]
 
 
 def _check_at_home(driver: PlcAxisDriver, status: PlcStatus, home_q: np.ndarray) -> None:

@@ -201,9 +201,12 @@ class PlcStatus:
     #: When the PLC answered (the PC's monotonic clock): the reply's arrival less half the round
     #: trip, the best estimate of when the PLC copied its counters into the reply.
     read_at_s: float = 0.0
+    #: Half the round trip: the PLC took its reading within `read_at_s` ± this.
+    read_uncertainty_s: float = 0.0
 
     @classmethod
-    def from_words(cls, words: Sequence[int], *, read_at_s: float = 0.0) -> "PlcStatus":
+    def from_words(cls, words: Sequence[int], *, read_at_s: float = 0.0,
+                   read_uncertainty_s: float = 0.0) -> "PlcStatus":
         """Decode the status block (STATUS_WORDS registers from D`STATUS_FIRST`) read at `read_at_s`."""
         def word(name: str, index: int = 0) -> int:
             return int(words[FIELDS[name].element(index) - STATUS_FIRST])
@@ -226,6 +229,7 @@ class PlcStatus:
                 axis_states=tuple(AxisState(word("axis_state", i)) for i in range(AXES)),
                 axis_errors=tuple(Fault(word("axis_error", i)) for i in range(AXES)),
                 read_at_s=read_at_s,
+                read_uncertainty_s=read_uncertainty_s,
             )
         except ValueError as exc:
             raise PlcCommError(f"status block holds a value the mailbox does not define ({exc})") from None
@@ -327,7 +331,10 @@ class PlcClient:
         # Between any two requests of a long exchange (a table download, an acknowledgement
         # wait), so no exchange can starve the PLC's watchdog.
         if self.keepalive_s is not None and time.monotonic() - self._heartbeat_sent_s >= self.keepalive_s:
-            self.heartbeat()
+            try:
+                self.heartbeat()
+            except PlcCommError:
+                pass  # the request itself reports a broken link (and a stop is still attempted)
 
     def read_words(self, d: int, count: int, kind: str = "read") -> list[int]:
         """Read D`d`.., split into requests that never cross a seam or the Modbus limit."""
@@ -400,7 +407,9 @@ class PlcClient:
         """Read and decode the status block in one request, stamped with the PLC's answer time."""
         sent_s = time.monotonic()
         words = self.read_words(STATUS_FIRST, STATUS_WORDS, kind="status")
-        return PlcStatus.from_words(words, read_at_s=(sent_s + time.monotonic()) / 2.0)
+        received_s = time.monotonic()
+        return PlcStatus.from_words(words, read_at_s=(sent_s + received_s) / 2.0,
+                                    read_uncertainty_s=(received_s - sent_s) / 2.0)
 
     # ------------------------------------------------------------ commands
 

@@ -58,8 +58,10 @@ BLEND_LEAD_S = 0.1
 # A chunk's download may take at most this share of the chunk's motion time, so the next chunk is
 # always in the PLC before the running one ends, with the rest as margin for a busy PC.
 DOWNLOAD_SHARE = 0.5
-# The link must keep at least this share of its time free of polling for downloads.
-MIN_DOWNLOAD_TIME_SHARE = 0.2
+# Polls may take at most this share of the link's time: a slower link is polled less often.
+MAX_POLL_SHARE = 0.5
+# ... but at least this many polls (and heartbeats) per watchdog time.
+MIN_POLLS_PER_WATCHDOG = 5
 # Requests timed per figure when the link is measured at open.
 PROBES = 3
 # Progress of this many finished phases is kept for callers that look it up late.
@@ -74,6 +76,7 @@ class LinkTiming:
 
     write_s_per_word: float
     poll_s_cost: float
+    requested_poll_s: float
     poll_s: float
     requested_segment_ms: int
     segment_ms: int
@@ -87,10 +90,22 @@ class LinkTiming:
             "requested_segment_ms": self.requested_segment_ms,
             "write_us_per_word": round(self.write_s_per_word * 1e6, 2),
             "poll_ms": round(self.poll_s * 1e3, 1),
+            "requested_poll_ms": round(self.requested_poll_s * 1e3, 1),
             "poll_cost_ms": round(self.poll_s_cost * 1e3, 3),
             "chunk_download_s": round(download_s, 4),
             "chunk_motion_s": BANK_SEGMENTS * self.segment_ms / 1000.0,
         }
+
+
+def poll_s_for(poll_s_cost: float, requested_s: float, heartbeat_timeout_ms: int) -> float:
+    """The poll (and heartbeat) period: the requested one, longer when polls would take more than
+    MAX_POLL_SHARE of the link; refused when that leaves fewer than MIN_POLLS_PER_WATCHDOG per watchdog time."""
+    poll_s = max(requested_s, poll_s_cost / MAX_POLL_SHARE)
+    if poll_s > heartbeat_timeout_ms / 1000.0 / MIN_POLLS_PER_WATCHDOG:
+        raise PlcError(f"a poll takes {poll_s_cost * 1e3:.1f} ms: too slow to keep {MIN_POLLS_PER_WATCHDOG} "
+                       f"heartbeats per {heartbeat_timeout_ms} ms watchdog; use a faster link or a longer "
+                       "backend.heartbeat_timeout_ms")
+    return poll_s
 
 
 def segment_ms_for(write_s_per_word: float, poll_s_cost: float, poll_s: float, requested_ms: int) -> int:
@@ -101,9 +116,6 @@ def segment_ms_for(write_s_per_word: float, poll_s_cost: float, poll_s: float, r
     of the link, a chunk of n segments needs n·SEGMENT_WORDS·w / (1 − c) seconds of wire and runs
     n·T on the PLC, so T ≥ SEGMENT_WORDS·w / ((1 − c)·DOWNLOAD_SHARE)."""
     free_share = 1.0 - poll_s_cost / poll_s
-    if free_share < MIN_DOWNLOAD_TIME_SHARE:
-        raise PlcError(f"a poll takes {poll_s_cost * 1e3:.1f} ms of every {poll_s * 1e3:.0f} ms: no time is left "
-                       "to stream segments; raise backend.poll_ms or use a faster link")
     needed_ms = math.ceil(SEGMENT_WORDS * write_s_per_word / (free_share * DOWNLOAD_SHARE) * 1000.0 - 1e-9)
     if needed_ms > MAX_SEGMENT_MS:
         raise PlcError(f"the link needs {needed_ms} ms segments to stream (at most {MAX_SEGMENT_MS}): "
@@ -203,6 +215,7 @@ class PlcAxisDriver:
         status = self.recover()
         if not status.moving:
             self.timing = self._measure_link()
+            self.poll_s = self.client.keepalive_s = self.timing.poll_s
             if self.timing.segment_ms != self.segment_ms:
                 self.segment_ms = self.timing.segment_ms
                 self.client.configure(segment_ms=self.segment_ms, heartbeat_timeout_ms=self.heartbeat_timeout_ms)
@@ -220,8 +233,9 @@ class PlcAxisDriver:
             self._status = self.client.read_status()
             polls.append(time.monotonic() - started)
         word_s, poll_s_cost = statistics.median(writes), statistics.median(polls)
-        chosen = segment_ms_for(word_s, poll_s_cost, self.poll_s, self.segment_ms)
-        return LinkTiming(word_s, poll_s_cost, self.poll_s, self.segment_ms, chosen)
+        poll_s = poll_s_for(poll_s_cost, self.poll_s, self.heartbeat_timeout_ms)
+        chosen = segment_ms_for(word_s, poll_s_cost, poll_s, self.segment_ms)
+        return LinkTiming(word_s, poll_s_cost, self.poll_s, poll_s, self.segment_ms, chosen)
 
     def recover(self) -> PlcStatus:
         """Wait out a stop ramp, clear a latched fault, and adopt the PLC's positions when they are declared."""
@@ -281,12 +295,13 @@ class PlcAxisDriver:
         return self._tickets
 
     def arm(self, ticket: int) -> None:
-        """Let an accepted phase start (at the next `service()`)."""
+        """Let an accepted phase start (at the next `service()`); a phase already over stays over."""
         for phase in self._phases:
             if phase.ticket == ticket:
                 phase.armed = True
                 return
-        raise PlcError(f"phase {ticket} is not queued")
+        if ticket not in self._progress:
+            raise PlcError(f"phase {ticket} was never accepted")
 
     def discard_unarmed(self) -> None:
         """Drop the phases that were given ahead and not armed; the commanded position goes back to before them."""

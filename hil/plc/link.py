@@ -59,11 +59,10 @@ class LinkReport:
 
 
 class PlcLink:
-    """A driver serviced on its own thread at `poll_s`; other threads use `call` and `reports`."""
+    """A driver serviced on its own thread every `driver.poll_s`; other threads use `call` and `reports`."""
 
-    def __init__(self, driver: PlcAxisDriver, *, poll_s: float | None = None):
+    def __init__(self, driver: PlcAxisDriver):
         self.driver = driver
-        self.poll_s = driver.poll_s if poll_s is None else poll_s
         self._jobs: queue.SimpleQueue[tuple[Callable[[PlcAxisDriver], Any], Future] | None] = queue.SimpleQueue()
         self._reports: queue.Queue[LinkReport] = queue.Queue(maxsize=MAX_REPORTS)
         self._latest: LinkReport | None = None
@@ -71,7 +70,7 @@ class PlcLink:
         self._closing = False
         self._switch_interval_s = sys.getswitchinterval()
         self.error: PlcError | None = None
-        driver.client.keepalive_s = self.poll_s
+        driver.client.keepalive_s = driver.poll_s
 
     def start(self) -> "PlcLink":
         """Start servicing the driver; returns self."""
@@ -101,6 +100,11 @@ class PlcLink:
         except queue.Empty:
             pass
         return out
+
+    @property
+    def poll_s(self) -> float:
+        """The poll and heartbeat period (the driver's: set from the measured link at open)."""
+        return self.driver.poll_s
 
     @property
     def latest(self) -> LinkReport | None:
