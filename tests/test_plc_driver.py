@@ -10,7 +10,7 @@ from hil.errors import PlanningError
 from hil.kinematics import load_geometry
 from hil.planning.feasibility import check_scenario
 from hil.planning.poses import heights
-from hil.plc.client import PlcClient, PlcCommError, PlcFault
+from hil.plc.client import PlcClient, PlcCommError
 from hil.plc.driver import PlcAxisDriver
 from hil.plc.emulator import EmulatorThread
 from hil.plc.pty import PtyPair

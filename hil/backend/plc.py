@@ -20,6 +20,7 @@ default); there the emulator's vacuum switch input is fed from the twin's cup, c
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Callable
 
 import numpy as np
@@ -36,11 +37,11 @@ from hil.plc.pulses import segment_times_s
 from hil.plc.registers import AXIS_NAMES, AxisState
 from hil.sim.world import World
 
-# Share of the twin's offset from the counters corrected per report (an observer with a time
+# Share of the twin's offset from the counters corrected per reading (an observer with a time
 # constant of a few polls): the twin moves with the plan and converges on the counters.
 TWIN_OFFSET_GAIN = 0.25
-# Physics steps the twin may take in one catch-up; beyond that it drops wall time rather than stall.
-MAX_CATCHUP_STEPS = 48
+# Phases whose plan the twin may still need while it replays readings of the past.
+RECENT_PHASES = 8
 # Plan times tried across a reading's time uncertainty (odd: the stamp itself is one of them).
 WINDOW_SAMPLES = 9
 # A phase ending faster than this (m/s or rad/s) on some axis blends into the next one; below it,
@@ -67,13 +68,17 @@ class PlcBackend:
         self._clock = clock
         self._t0_s = clock()
         self._twin_t0_s = twin.time_s
-        self._q = twin.robot.joint_positions()  # the PLC's reported positions
+        opened = link.call(lambda driver: driver.status)  # what the PLC said last, before any poll is looked at
+        self._q = twin.robot.joint_positions() if opened is None else link.driver.joint_positions(opened)
         self._twin_q = self._q.copy()  # the twin's last drive target
         self._stop_requested = False
         self._fault: str | None = None
         self._lost = False
         self._closed = False
         self._active: tuple[PhaseProfile, int] | None = None  # the running phase and its ticket
+        self._recent: deque[tuple[PhaseProfile, int]] = deque(maxlen=RECENT_PHASES)  # for the twin's replay
+        self._backlog: list[LinkReport] = []  # readings taken and not yet replayed by the twin
+        self._valve_set_s = -np.inf  # link-clock time of the last valve command the twin took
         self._ahead: tuple[PhaseProfile, int] | None = None  # the phase given ahead, and its ticket
         self._vacuum_fed: bool | None = None
         link.reports()  # readings from before the PLC was opened (a fault since reset) are not this run's
@@ -135,12 +140,10 @@ class PlcBackend:
 
     def joint_state(self) -> JointState:
         """The PLC's last reported positions (velocities are not measured: zero)."""
-        try:
-            self._take_reports()
-        except BackendError:
-            pass  # positions_known says so
-        return JointState(q=self._q.copy(), qd=np.zeros(4), time_s=self.time_s,
-                          positions_known=not self._lost and self.driver.positions_known)
+        latest = self.link.latest
+        q = self._q if latest is None else self.driver.joint_positions(latest.status)
+        known = not self._lost and self.link.error is None and self.driver.positions_known
+        return JointState(q=q.copy(), qd=np.zeros(4), time_s=self.time_s, positions_known=known)
 
     def execute(self, phase: PhaseProfile, *, on_sample: SampleHook | None = None,
                 then: PhaseProfile | None = None) -> PhaseResult:
@@ -164,6 +167,7 @@ class PlcBackend:
             self._take_reports()  # a refusal or fault that dropped the queued motion says why better
             return self._result(phase, started_s, np.zeros(4), 0, self._fault or str(exc))
         self._active = (phase, ticket)
+        self._recent.append(self._active)
         try:
             return self._run(phase, ticket, started_s, on_sample)
         finally:
@@ -237,19 +241,23 @@ class PlcBackend:
         t_s = min(t_s, phase.duration_s)
         measured = self.driver.joint_positions(report.status)
         planned = _nearest_in_window(phase, t_s, report.status.read_uncertainty_s, measured)
-        if self.on_pulses is not None:
-            self.on_pulses(self.world.time_s, self.driver.scale.counts(planned), report.status.positions)
+        if self.on_pulses is not None:  # on the twin's timeline, at the reading's time
+            twin_s = report.status.read_at_s - self._t0_s + self._twin_t0_s
+            self.on_pulses(twin_s, self.driver.scale.counts(planned), report.status.positions)
         return TrackingSample(time_s=report.status.read_at_s - self._t0_s, t_s=t_s, q_planned=planned,
                               q_measured=measured)
 
     def set_vacuum(self, on: bool) -> None:
-        """Switch the PLC's vacuum valve output (the twin's valve follows it)."""
+        """Switch the PLC's vacuum valve output (the twin's valve follows it when it reaches the command's time)."""
+        self._take_reports()
         status = self._call(lambda driver: driver.set_valve(on))
+        self._follow()
+        self._valve_set_s = self.driver.client.command_at_s
+        self._step_twin(self._valve_set_s - self._t0_s, self.link.latest)
         self.world.suction.set_valve(status.valve)
 
     def vacuum_switch(self) -> bool:
         """The PLC's vacuum switch input, as last read."""
-        self._take_reports()
         latest = self.link.latest
         return bool(latest.status.vacuum) if latest is not None else False
 
@@ -305,6 +313,7 @@ class PlcBackend:
     def _take_reports(self, *, wait_s: float = 0.0) -> list[LinkReport]:
         """The link's new reports; notes the counters, a fault or a refusal, and a lost link."""
         reports = self.link.reports(wait_s=wait_s) if not self._lost else []
+        self._backlog.extend(reports)
         for report in reports:
             status = report.status
             self._q = self.driver.joint_positions(status)
@@ -330,54 +339,70 @@ class PlcBackend:
             self._q = self.driver.joint_positions(status)
 
     def _follow(self) -> None:
-        """Step the twin up to now toward the last counters; feed the emulator's vacuum switch from the cup."""
-        latest = self.link.latest
-        if latest is None:
-            return
-        due = int(np.floor((self.time_s - (self.world.time_s - self._twin_t0_s)) / self.world.dt_s))
-        steps = min(max(due, 0), MAX_CATCHUP_STEPS)
-        if due > steps:
-            self._twin_t0_s -= (due - steps) * self.world.dt_s
-        self.world.suction.set_valve(latest.status.valve)
-        robot, dt_s = self.world.robot, self.world.dt_s
-        if steps:
-            targets = self._twin_targets(latest, steps)
-            velocities = np.diff(np.vstack([self._twin_q, targets]), axis=0) / dt_s
-            for q, qd in zip(targets, velocities):
-                robot.set_targets(q, qd)
-                self.world.step()
-            robot.set_targets(targets[-1])
-            self._twin_q = targets[-1]
+        """Replay the readings taken since the last call on the twin, each at its own time.
+
+        The twin is the plant: it must live through every physics step the PLC's motion took, in
+        order, with the valve switching when the PLC switched it. So it steps up to each reading's
+        time and then takes that reading's valve; a main thread that was busy for a second makes
+        the twin run behind for a while, never skip."""
+        backlog, self._backlog = self._backlog, []
+        for report in backlog:
+            self._step_twin(report.status.read_at_s - self._t0_s, report)
+            if report.status.read_at_s >= self._valve_set_s:  # not a reading from before the last command
+                self.world.suction.set_valve(report.status.valve)
         vacuum = self.world.suction.vacuum_switch
         if self._emulator is not None and vacuum != self._vacuum_fed:
             self._emulator.call(lambda machine, now: machine.set_input("vacuum_switch", vacuum, now))
             self._vacuum_fed = vacuum
 
+    def _step_twin(self, until_s: float, report: LinkReport | None) -> None:
+        """Step the twin's physics from where it is up to backend time `until_s`, toward `report`'s counters."""
+        if report is None:
+            return
+        steps = int(np.floor((until_s - (self.world.time_s - self._twin_t0_s)) / self.world.dt_s + 1e-9))
+        if steps <= 0:
+            return
+        robot, dt_s = self.world.robot, self.world.dt_s
+        targets = self._twin_targets(report, steps)
+        velocities = np.diff(np.vstack([self._twin_q, targets]), axis=0) / dt_s
+        for q, qd in zip(targets, velocities):
+            robot.set_targets(q, qd)
+            self.world.step()
+        robot.set_targets(targets[-1])
+        self._twin_q = targets[-1]
+
     def _twin_targets(self, report: LinkReport, steps: int) -> np.ndarray:
-        """The twin's joint targets for its next `steps` physics steps, given the last reading.
+        """The twin's joint targets for its next `steps` physics steps, toward the reading `report`.
 
         The counters arrive once per poll, in bursts (each segment's pulses come out within 90 % of
-        it) and late when the PC is busy; a straight line between two readings puts every change of
-        velocity into one physics step and shakes the carried box. While the PLC runs the current
-        phase, the twin moves along the phase's planned path on its own clock and corrects a share
-        of its offset from the counters (taken at the reading's own time) per report: an observer
-        with a time constant of a few polls.
+        it); a straight line between two readings puts every change of velocity into one physics
+        step and shakes the carried box. Within a phase the twin moves along the phase's planned
+        path and corrects a share of its offset from the counters (taken at the reading's own time)
+        per reading: an observer with a time constant of a few polls.
         """
         start, dt_s = self._twin_q, self.world.dt_s
         target = self.driver.joint_positions(report.status)
         fraction = (np.arange(1, steps + 1) / steps)[:, None]
-        progress = None if self._active is None else report.progress.get(self._active[1])
-        if progress is None or progress.started_s is None:
+        twin_s = self.world.time_s - self._twin_t0_s  # backend time the twin has reached
+        times_s = self._t0_s + twin_s + dt_s * np.arange(steps + 1)  # the same, on the link's clock
+        found = self._phase_at(report, times_s[0], times_s[-1])
+        if found is None:
             return start + (target - start) * fraction
-        phase, begun_s = self._active[0], progress.started_s - self._t0_s
-        twin_now_s = self.world.time_s - self._twin_t0_s  # backend time the twin has reached
-        t_s = twin_now_s - begun_s + dt_s * np.arange(steps + 1)
-        if t_s[0] < 0.0 or t_s[-1] > phase.duration_s:
-            return start + (target - start) * fraction
-        planned = phase.at_time(t_s)[0]
-        read_t_s = min(max(report.status.read_at_s - progress.started_s, 0.0), phase.duration_s)
+        phase, begun_s = found
+        planned = phase.at_time(times_s - begun_s)[0]
+        read_t_s = min(max(report.status.read_at_s - begun_s, 0.0), phase.duration_s)
         offset_start, offset_end = start - planned[0], target - phase.at_time(read_t_s)[0]
         return planned[1:] + offset_start + (offset_end - offset_start) * fraction * TWIN_OFFSET_GAIN
+
+    def _phase_at(self, report: LinkReport, first_s: float, last_s: float) -> tuple[PhaseProfile, float] | None:
+        """The recent phase that ran over the whole of [`first_s`, `last_s`] (link clock) and when it began."""
+        for phase, ticket in reversed(self._recent):
+            progress = report.progress.get(ticket)
+            if progress is None or progress.started_s is None:
+                continue
+            if progress.started_s <= first_s and last_s <= progress.started_s + phase.duration_s:
+                return phase, progress.started_s
+        return None
 
     def _result(self, phase: PhaseProfile, started_s: float, worst: np.ndarray, samples: int,
                 fault: str | None) -> PhaseResult:
