@@ -232,3 +232,56 @@ def test_an_rtu_disconnect_mid_move_ends_in_a_fault_with_a_stop_requested(scenar
         assert (state, fault) == (AxisState.ERROR_STOP, Fault.WATCHDOG)
         pty.reconnect()
         driver.close()
+
+
+def _blend(q0, q1, duration_s, segment_ms=10) -> np.ndarray:
+    """Samples of a move from rest at q0 that ends at q1 still moving (a linear ramp-up: a blend)."""
+    t = segment_times_s(duration_s, segment_ms)
+    s = np.clip(t / duration_s, 0.0, 1.0)[:, None]
+    return np.asarray(q0) + s**2 * (np.asarray(q1) - np.asarray(q0))
+
+
+def test_a_short_blend_and_the_phase_it_runs_into_start_as_one_table(tcp_emulator, scenario):
+    traffic = []
+    driver = open_driver(tcp_emulator.url, scenario, on_traffic=traffic.append)
+    try:
+        q0 = home_q(scenario)
+        q1, q2 = q0 + [0.01, 0.0, 0.0, 0.0], q0 + [0.02, 0.3, 0.0, 0.0]
+        blend = driver.begin_phase(_blend(q0, q1, 0.06), continues=True)  # 60 ms: shorter than a busy poll
+        after = driver.begin_phase(quintic(q1, q2, 0.5))
+        status = driver.service()
+        starts = [t for t in traffic if t.kind == "start"]
+        assert len(starts) == 1  # one START for both: the PLC has no boundary between them to underrun
+        time.sleep(0.2)  # far past the blend's end, with no poll in between
+        while not driver.progress(after).done:
+            status = driver.service()
+            time.sleep(0.02)
+        assert status.fault == Fault.NONE and status.positions == tuple(driver.scale.counts(q2))
+        blend_progress, after_progress = driver.progress(blend), driver.progress(after)
+        assert after_progress.started_s - blend_progress.started_s == pytest.approx(0.06, abs=1e-9)
+    finally:
+        driver.close()
+
+
+def test_a_phase_staged_ahead_of_a_rest_waits_for_arm(tcp_emulator, scenario):
+    driver = open_driver(tcp_emulator.url, scenario)
+    try:
+        q0 = home_q(scenario)
+        q1 = q0 + [0.0, 0.2, 0.0, 0.0]
+        first = driver.begin_phase(quintic(q0, q1, 0.2))
+        ahead = driver.begin_phase(quintic(q1, q0, 0.2), armed=False)
+        deadline = time.monotonic() + 2.0
+        while not driver.progress(first).done and time.monotonic() < deadline:
+            status = driver.service()
+            time.sleep(0.02)
+        time.sleep(0.3)
+        status = driver.service()
+        assert status.fault == Fault.NONE and not status.moving  # no underrun: the PLC waits at rest
+        assert status.positions == tuple(driver.scale.counts(q1)) and not driver.progress(ahead).done
+        driver.arm(ahead)
+        while not driver.progress(ahead).done and time.monotonic() < deadline + 2.0:
+            status = driver.service()
+            time.sleep(0.02)
+        assert status.positions == tuple(driver.scale.counts(q0))
+    finally:
+        driver.close()

@@ -1,8 +1,9 @@
 """HIL on a slow, busy PC: the smoke run over TCP and RTU with every core burning and the cell's image
 processing and planning stalled 1.5 s per call, and the watchdog still tripping when the PC process dies.
 
-The link's thread keeps the heartbeat going through the stalls; the PLC's own view of the longest
-heartbeat gap (the emulator measures it) must stay well inside the watchdog time.
+The link's thread keeps the heartbeat going through the stalls. The emulator runs in a process of
+its own, as a real PLC does, and measures the longest heartbeat gap it saw: it must stay well
+inside the watchdog time.
 """
 
 import os
@@ -14,9 +15,8 @@ import time
 import pytest
 
 from hil.plc.emulator import EmulatorThread
-from hil.plc.pty import PtyPair
 from hil.plc.registers import AxisState, Fault
-from hil.stress import cpu_burners, stalled_cell
+from hil.stress import EmulatorProcess, cpu_burners, stalled_cell
 
 WATCHDOG_MS = 500
 STALL_S = 1.5
@@ -31,23 +31,22 @@ def _clean(data):
     assert data["plc_link"]["heartbeat_timeout_ms"] == WATCHDOG_MS
 
 
-def test_smoke_over_tcp_is_fault_free_under_cpu_burners_and_cell_stalls(hil):
+@pytest.mark.parametrize("transport", ["tcp", "rtu"])
+def test_smoke_is_fault_free_under_cpu_burners_and_cell_stalls(hil, transport):
+    with EmulatorProcess(transport) as plc:
+        with cpu_burners(), stalled_cell(STALL_S):
+            result = hil("run", "smoke", "--backend", "plc", "--plc", plc.url, "--no-record", json=True)
+    assert result.code == 0, result.out
+    _clean(result.data)
+    assert plc.seen["fault"] == "NONE"
+    assert plc.seen["max_heartbeat_gap_s"] * 1000 < GAP_LIMIT_MS
+
+
+def test_smoke_on_the_embedded_emulator_is_fault_free_under_cpu_burners_and_cell_stalls(hil):
     with cpu_burners(), stalled_cell(STALL_S):
         result = hil("run", "smoke", "--backend", "plc", "--no-record", json=True)
     assert result.code == 0, result.out
     _clean(result.data)
-    assert result.data["plc_link"]["plc_max_heartbeat_gap_ms"] < GAP_LIMIT_MS
-
-
-def test_smoke_over_rtu_is_fault_free_under_cpu_burners_and_cell_stalls(hil):
-    with PtyPair() as pty, EmulatorThread.serial(pty.b_path) as emulator:
-        url = emulator.url.replace(pty.b_path, pty.a_path)
-        with cpu_burners(), stalled_cell(STALL_S):
-            result = hil("run", "smoke", "--backend", "plc", "--plc", url, "--no-record", json=True)
-        plc_gap_s = emulator.call(lambda machine, now: machine.max_heartbeat_gap_s)
-    assert result.code == 0, result.out
-    _clean(result.data)
-    assert plc_gap_s * 1000 < GAP_LIMIT_MS
 
 
 # A PC process that opens the PLC, starts a 6 s move on the link's thread and then only sleeps: the

@@ -6,9 +6,10 @@ what the wire adds at real baud rates). The client keeps the heartbeat going bet
 so the watchdog stays armed throughout.
 
 `--stress N` runs the smoke scenario N times per transport with a CPU burner on every core and
-every image processing and box planning call of the cell stalled `--stall-s` seconds, and prints
-how many runs were clean (valid stack, no fault), the longest heartbeat gap (as the PLC saw it)
-against the watchdog, and the worst following error as a share of its limit.
+every image processing and box planning call of the cell stalled `--stall-s` seconds, against an
+emulator in a process of its own (as a real PLC is), and prints how many runs were clean (valid
+stack, no fault), the longest heartbeat gap as the PLC saw it and as the link sent it, against the
+watchdog, and the worst following error as a share of its limit.
 
     python tools/bench_plc.py [--requests 300] [--boxes 1] [--no-runs]
     python tools/bench_plc.py --stress 20 [--stress-rtu 10] [--stall-s 1.5]
@@ -31,7 +32,7 @@ from hil.plc.pty import PtyPair
 from hil.plc.pulses import segment_table
 from hil.plc.registers import BANKS, MAX_WRITE_WORDS, SEGMENT_WORDS, STATUS_WORDS
 from hil.runner import execute_run
-from hil.stress import cpu_burners, stalled_cell
+from hil.stress import EmulatorProcess, cpu_burners, stalled_cell
 
 SEGMENT_MS = 10
 # Heartbeat period of the measuring client: well inside the 2 s watchdog it arms.
@@ -157,15 +158,10 @@ def compare_runs(boxes: int) -> None:
 
 
 def _stress_run(scenario: Scenario, transport: str) -> tuple[dict, float]:
-    """One smoke run on the emulator over `transport`; its report and the PLC's longest heartbeat gap (s)."""
-    if transport == "TCP":
-        with EmulatorThread.tcp() as emulator:
-            report = execute_run(scenario.with_updates({"backend.plc_url": emulator.url}), record=None)
-            return report.to_json(), emulator.call(lambda machine, now: machine.max_heartbeat_gap_s)
-    with PtyPair() as pty, EmulatorThread.serial(pty.b_path) as emulator:
-        url = emulator.url.replace(pty.b_path, pty.a_path)
-        report = execute_run(scenario.with_updates({"backend.plc_url": url}), record=None)
-        return report.to_json(), emulator.call(lambda machine, now: machine.max_heartbeat_gap_s)
+    """One smoke run on an emulator process over `transport`; its report and the PLC's longest heartbeat gap (s)."""
+    with EmulatorProcess(transport.lower()) as plc:
+        report = execute_run(scenario.with_updates({"backend.plc_url": plc.url}), record=None)
+    return report.to_json(), plc.seen.get("max_heartbeat_gap_s", float("nan"))
 
 
 def stress(runs: dict[str, int], stall_s: float, burners: int | None) -> int:
@@ -177,7 +173,7 @@ def stress(runs: dict[str, int], stall_s: float, burners: int | None) -> int:
         print(f"stress: {len(pids)} CPU burner(s), cell stalls {stall_s:g} s per image and per box plan, "
               f"watchdog {watchdog_ms:.0f} ms")
         for transport, count in runs.items():
-            clean, gaps_ms, ratios, walls = 0, [], [], []
+            clean, gaps_ms, sent_gaps_ms, ratios, walls = 0, [], [], [], []
             for index in range(count):
                 started = time.perf_counter()
                 with stalled_cell(stall_s):
@@ -186,15 +182,18 @@ def stress(runs: dict[str, int], stall_s: float, burners: int | None) -> int:
                 ok = data["faults"] == [] and data["stack_valid"] and data["boxes_placed"] == data["boxes_requested"]
                 clean += ok
                 gaps_ms.append(gap_s * 1000.0)
+                sent_gaps_ms.append(data["plc_link"]["max_heartbeat_gap_ms"] if data["plc_link"] else float("nan"))
                 ratios.append(data["following_ratio_max"])
                 detail = "" if ok else "  " + "; ".join(f"{f['kind']}: {f['detail']}" for f in data["faults"])
                 print(f"  {transport} run {index + 1:2d}: {'clean' if ok else 'FAILED'}  heartbeat gap "
-                      f"{gaps_ms[-1]:6.1f} ms  following {ratios[-1]:.3f} of limit  wall {walls[-1]:5.1f} s{detail}",
-                      flush=True)
+                      f"{gaps_ms[-1]:6.1f} ms at the PLC ({sent_gaps_ms[-1]:6.1f} ms as sent)  following "
+                      f"{ratios[-1]:.3f} of limit  wall {walls[-1]:5.1f} s{detail}", flush=True)
             failed += count - clean
-            print(f"{transport}: {clean}/{count} clean; longest heartbeat gap {max(gaps_ms):.1f} ms "
-                  f"({max(gaps_ms) / watchdog_ms:.2f} of the watchdog); worst following error {max(ratios):.3f} "
-                  f"of its limit; wall {np.mean(walls):.1f} s per run")
+            if not count:
+                continue
+            print(f"{transport}: {clean}/{count} clean; longest heartbeat gap {max(gaps_ms):.1f} ms at the PLC "
+                  f"({max(gaps_ms) / watchdog_ms:.2f} of the watchdog; {np.nanmax(sent_gaps_ms):.1f} ms as sent); "
+                  f"worst following error {max(ratios):.3f} of its limit; wall {np.mean(walls):.1f} s per run")
     return 0 if failed == 0 else 1
 
 

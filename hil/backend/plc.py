@@ -184,7 +184,7 @@ class PlcBackend:
 
         def queue(driver: PlcAxisDriver) -> tuple[int, int | None]:
             if ahead is not None and not reuse:
-                driver.discard_unarmed()
+                driver.discard_ahead(ahead[1])
             ticket = ahead[1] if reuse else driver.begin_phase(samples, continues=blends(phase))
             driver.arm(ticket)
             if then is None:
@@ -204,8 +204,10 @@ class PlcBackend:
     def _run(self, phase: PhaseProfile, ticket: int, started_s: float, on_sample: SampleHook | None) -> PhaseResult:
         worst, samples = np.zeros(4), 0
         deadline_s = started_s + phase.duration_s + PHASE_GRACE_S
+        last: LinkReport | None = None  # the newest reading judged: its progress says whether the phase is over
         while True:
             for report in self._take_reports(wait_s=self.link.poll_s):
+                last = report
                 sample = self._judge(phase, ticket, report)
                 if sample is None:
                     continue
@@ -221,7 +223,7 @@ class PlcBackend:
             if self._stop_requested:
                 self._settle()
                 return self._result(phase, started_s, worst, samples, "stopped on request")
-            progress = self.link.latest.progress.get(ticket)
+            progress = None if last is None else last.progress.get(ticket)
             if progress is not None and progress.done:
                 fault = "the PLC dropped the queued motion" if progress.stopped else None
                 return self._result(phase, started_s, worst, samples, fault)

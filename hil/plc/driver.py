@@ -64,6 +64,12 @@ MAX_POLL_SHARE = 0.5
 MIN_POLLS_PER_WATCHDOG = 5
 # Requests timed per figure when the link is measured at open.
 PROBES = 3
+def _rows(table: SegmentTable, first: int, end: int) -> SegmentTable:
+    """Segments `first`..`end` of a table, starting at the count the earlier ones reach."""
+    start = table.start_counts + table.counts[:first].sum(axis=0)
+    return SegmentTable(start, table.counts[first:end], table.frequencies_hz[first:end], table.segment_ms)
+
+
 # Progress of this many finished phases is kept for callers that look it up late.
 KEEP_PROGRESS = 16
 
@@ -134,17 +140,45 @@ class PhaseProgress:
 
 @dataclass(eq=False)
 class _Phase:
-    """A phase's chunks not yet started, and what is known of its execution."""
+    """An accepted phase and what is known of its execution."""
 
     ticket: int
-    chunks: deque[SegmentTable]
-    duration_s: float
+    n_segments: int
+    segment_s: float
     continues: bool
     armed: bool
     start_counts: np.ndarray
-    seqs: set[int] = field(default_factory=set)
     started_s: float | None = None
-    staged: bool = False  # chunks[0] is downloaded into the next bank, waiting for `arm`
+    first_chunk: "_Chunk | None" = None  # the chunk holding its first segments
+    last_chunk: "_Chunk | None" = None  # the chunk holding its final segments
+
+    @property
+    def duration_s(self) -> float:
+        """Execution time on the PLC."""
+        return self.n_segments * self.segment_s
+
+
+@dataclass(eq=False)
+class _Chunk:
+    """Segments for one bank: consecutive pieces of one phase, or of a blend and the phases it runs into."""
+
+    table: SegmentTable
+    pieces: list[tuple[_Phase, int, int]]  # (phase, its first segment in this chunk, its segment count)
+    staged_words: int = 0  # words already downloaded into `bank`
+    bank: int | None = None
+    seq: int | None = None
+    started_s: float | None = None
+
+    @property
+    def armed(self) -> bool:
+        """Every phase in it may start (a blend's successors are armed with it)."""
+        return all(phase.armed for phase, _, _ in self.pieces)
+
+    def append(self, phase: _Phase, piece: SegmentTable) -> None:
+        """Add the next segments (of a phase this chunk's last phase runs into)."""
+        self.pieces.append((phase, self.table.n_segments, piece.n_segments))
+        self.table = SegmentTable(self.table.start_counts, np.vstack([self.table.counts, piece.counts]),
+                                  np.vstack([self.table.frequencies_hz, piece.frequencies_hz]), self.table.segment_ms)
 
 
 class PlcAxisDriver:
@@ -165,7 +199,8 @@ class PlcAxisDriver:
         self._phases: deque[_Phase] = deque()  # accepted and not yet over, oldest first
         self._progress: dict[int, PhaseProgress] = {}
         self._tickets = 0
-        self._in_flight: list[int] = []  # sequence numbers of chunks running or queued on the PLC
+        self._pending: deque[_Chunk] = deque()  # not yet started, in order
+        self._in_flight: list[_Chunk] = []  # running or queued on the PLC
         self._chain_end_s: float | None = None  # when the last started chunk ends (None: unknown)
         self._next_bank = 0
         self._status: PlcStatus | None = None
@@ -273,7 +308,9 @@ class PlcAxisDriver:
     def begin_phase(self, q_samples, *, continues: bool = False, armed: bool = True) -> int:
         """Accept a phase (samples (N+1, 4) at k × segment time) after those already accepted; returns its ticket.
 
-        Nothing moves until `service()`; an unarmed phase is only downloaded ahead until `arm`."""
+        Nothing moves until `service()`; an unarmed phase is only downloaded ahead until `arm`. A
+        phase after a blend whose last chunk has not started yet joins that chunk (armed with it),
+        so the PLC runs a blend and what follows it as one table: no boundary that can underrun."""
         if self._commanded is None:
             raise PlcError("axis positions unknown: declare_position() first")
         targets = self.scale.counts(np.asarray(q_samples, dtype=float).reshape(-1, len(AXIS_NAMES)))
@@ -287,12 +324,33 @@ class PlcAxisDriver:
             )
         self._check_limits(targets)
         table = segment_table(self._commanded, targets[1:], self.segment_ms)
+        before = self._phases[-1] if self._phases else None
+        joins = before is not None and before.continues and bool(self._pending) and self._pending[-1].seq is None \
+            and self._pending[-1].pieces[-1][0] is before
         self._tickets += 1
-        self._phases.append(_Phase(self._tickets, deque(table.chunks(BANK_SEGMENTS)), table.duration_s, continues,
-                                   armed, self._commanded.copy()))
-        self._progress[self._tickets] = PhaseProgress(None, False)
+        phase = _Phase(self._tickets, table.n_segments, self.segment_ms / 1000.0, continues, armed or joins,
+                       self._commanded.copy())
+        self._phases.append(phase)
+        self._progress[phase.ticket] = PhaseProgress(None, False)
         self._commanded = table.end_counts
-        return self._tickets
+        self._add_chunks(phase, table, joins)
+        return phase.ticket
+
+    def _add_chunks(self, phase: _Phase, table: SegmentTable, joins: bool) -> None:
+        first = 0
+        if joins:
+            last = self._pending[-1]
+            room = min(BANK_SEGMENTS - last.table.n_segments, table.n_segments)
+            if room:
+                last.append(phase, _rows(table, 0, room))
+                phase.first_chunk = phase.last_chunk = last
+                first = room
+        for start in range(first, table.n_segments, BANK_SEGMENTS):
+            piece = _rows(table, start, min(start + BANK_SEGMENTS, table.n_segments))
+            chunk = _Chunk(piece, [(phase, 0, piece.n_segments)])
+            self._pending.append(chunk)
+            phase.first_chunk = phase.first_chunk or chunk
+            phase.last_chunk = chunk
 
     def arm(self, ticket: int) -> None:
         """Let an accepted phase start (at the next `service()`); a phase already over stays over."""
@@ -303,12 +361,21 @@ class PlcAxisDriver:
         if ticket not in self._progress:
             raise PlcError(f"phase {ticket} was never accepted")
 
-    def discard_unarmed(self) -> None:
-        """Drop the phases that were given ahead and not armed; the commanded position goes back to before them."""
-        while self._phases and not self._phases[-1].armed:
+    def discard_ahead(self, ticket: int) -> None:
+        """Drop phase `ticket`, given ahead and not armed, with any given after it; the commanded position
+        goes back to before it. An armed one may already be queued on the PLC: PlcError."""
+        index = next((i for i, p in enumerate(self._phases) if p.ticket == ticket), None)
+        if index is None:
+            return  # already over or dropped
+        dropped = list(self._phases)[index:]
+        if any(p.armed for p in dropped):
+            raise PlcError(f"phase {ticket} is already queued on the PLC: it must run next")
+        while len(self._phases) > index:
             phase = self._phases.pop()
             self._commanded = phase.start_counts
             self._progress[phase.ticket] = PhaseProgress(None, True, stopped=True)
+        # An unarmed phase follows one that ends at rest, so it never shares a chunk with an armed one.
+        self._pending = deque(c for c in self._pending if c.pieces[0][0] not in dropped)
 
     def progress(self, ticket: int) -> PhaseProgress:
         """How phase `ticket` stands."""
@@ -340,7 +407,7 @@ class PlcAxisDriver:
             if status.faulted:
                 self._forget_motion()
                 return status
-            self._in_flight = [seq for seq in self._in_flight if seq in (status.running_seq, status.queued_seq)]
+            self._in_flight = [c for c in self._in_flight if c.seq in (status.running_seq, status.queued_seq)]
             self._note_progress(status)
             try:
                 self._feed()
@@ -353,76 +420,82 @@ class PlcAxisDriver:
             raise
 
     def _feed(self) -> None:
-        """Download (and start, when armed) chunks in order while a bank is free."""
-        while True:
-            phases = [p for p in self._phases if p.chunks]
-            if not phases:
+        """Download chunks in order into free banks (ahead of time, unarmed ones too) and start the armed ones."""
+        while self._pending:
+            chunk = self._pending[0]
+            if not self._download(chunk):
                 return
-            phase = phases[0]
-            if not phase.staged and not self._stage(phase, BANKS[self._next_bank]):
+            if not chunk.armed:
                 return
-            if not phase.armed:
-                return
-            if phase.continues and len(phase.chunks) == 1 and len(phases) > 1 and not phases[1].staged:
-                # A blend runs into the next phase without a pause: have that one in the PLC before
-                # this one starts, so even a short blend cannot end before its successor arrives.
-                self._stage(phases[1], BANKS[self._next_bank ^ 1])
-            self._start_staged(phase)
+            self._start(chunk)
 
-    def _stage(self, phase: _Phase, bank) -> bool:
-        """Download the phase's next chunk into `bank` when one is free; False when none is."""
-        staged = sum(p.staged for p in self._phases)
-        if len(self._in_flight) + staged >= len(BANKS):
-            return False
-        self.client.write_table(bank, phase.chunks[0])
-        phase.staged = True
+    def _download(self, chunk: _Chunk) -> bool:
+        """Have the chunk's words in a bank (only what is new since it was staged); False while no bank is free."""
+        if chunk.bank is None:
+            busy = {c.bank for c in self._in_flight}
+            if len(busy) >= len(BANKS):
+                return False
+            chunk.bank = self._next_bank if self._next_bank not in busy else self._next_bank ^ 1
+        words = chunk.table.words()
+        if chunk.staged_words < len(words):
+            bank = BANKS[chunk.bank]
+            self.client.write_words(bank.d + chunk.staged_words, words[chunk.staged_words:], kind="table")
+            chunk.staged_words = len(words)
         return True
 
-    def _start_staged(self, phase: _Phase) -> None:
-        chunk = phase.chunks.popleft()
-        phase.staged = False
-        bank = BANKS[self._next_bank]
-        self._next_bank ^= 1
+    def _start(self, chunk: _Chunk) -> None:
+        self._pending.popleft()
+        self._next_bank = chunk.bank ^ 1
         queued_behind = bool(self._in_flight)
-        ack = self.client.start(bank, chunk, continues=bool(phase.chunks) or phase.continues)
-        self._in_flight.append(ack.ack_seq)
-        phase.seqs.add(ack.ack_seq)
+        last_phase = chunk.pieces[-1][0]
+        # More of the same phase streams behind it, or its last phase blends: an empty queue at its end
+        # is then an underrun. Not so for a phase staged ahead of a rest.
+        continues = last_phase.continues or bool(self._pending and self._pending[0].pieces[0][0] is last_phase)
+        ack = self.client.start(BANKS[chunk.bank], chunk.table, continues=continues)
+        chunk.seq = ack.ack_seq
+        self._in_flight.append(chunk)
         if ack.running_seq == ack.ack_seq:
-            begun_s = self.client.command_at_s  # started on the scan that took the command
+            chunk.started_s = self.client.command_at_s  # started on the scan that took the command
         else:
             # Queued: the PLC starts it on the boundary where the chunk ahead of it ends.
-            begun_s = self._chain_end_s if queued_behind else None
-        if phase.started_s is None and len(phase.seqs) == 1:
-            phase.started_s = begun_s
-            self._progress[phase.ticket] = PhaseProgress(begun_s, False)
-        self._chain_end_s = None if begun_s is None else begun_s + chunk.duration_s
+            chunk.started_s = self._chain_end_s if queued_behind else None
+        self._chain_end_s = None if chunk.started_s is None else chunk.started_s + chunk.table.duration_s
+        self._date_pieces(chunk)
+
+    def _date_pieces(self, chunk: _Chunk) -> None:
+        """Phases that begin in a chunk whose start is known begin `first` segments after it."""
+        if chunk.started_s is None:
+            return
+        for phase, first, _ in chunk.pieces:
+            if phase.first_chunk is chunk and phase.started_s is None:
+                phase.started_s = chunk.started_s + first * phase.segment_s
+                self._progress[phase.ticket] = PhaseProgress(phase.started_s, False)
 
     def _note_progress(self, status: PlcStatus) -> None:
-        while self._phases:
-            phase = self._phases[0]
-            if phase.started_s is None and status.running_seq in phase.seqs:
-                # Seen running at a poll with its start unknown: it began `segment_index` segments
-                # ago plus part of one; half a segment is the best estimate of that part.
-                elapsed_segments = status.segment_index + 0.5
-                phase.started_s = status.read_at_s - elapsed_segments * self.segment_ms / 1000.0
-                self._progress[phase.ticket] = PhaseProgress(phase.started_s, False)
-            if not self._over(phase, status):
-                return
-            self._phases.popleft()
+        for chunk in self._in_flight:
+            if chunk.started_s is None and status.running_seq == chunk.seq:
+                # Seen running with its start unknown: it began `segment_index` segments ago plus
+                # part of one; half a segment is the best estimate of that part.
+                chunk.started_s = status.read_at_s - (status.segment_index + 0.5) * self.segment_ms / 1000.0
+                self._date_pieces(chunk)
+        while self._phases and self._over(self._phases[0], status):
+            phase = self._phases.popleft()
             if phase.started_s is None:  # it ran to its end between two polls, unseen
                 phase.started_s = status.read_at_s - phase.duration_s
             self._progress[phase.ticket] = PhaseProgress(phase.started_s, True)
             self._trim_progress()
 
     def _over(self, phase: _Phase, status: PlcStatus) -> bool:
-        if phase.chunks or not phase.seqs:
-            return False
-        if phase.continues and len(self._phases) == 1 and phase.started_s is not None:
-            # Nothing queued behind a blend: it counts as over just before its end, so the caller's
+        chunk = phase.last_chunk
+        if chunk is None or chunk.seq is None:
+            return False  # not all of it started yet
+        if phase.continues and phase is self._phases[-1] and phase.started_s is not None:
+            # Nothing given after a blend: it counts as over just before its end, so the caller's
             # next phase is queued while it still runs.
             return self._clock() >= phase.started_s + phase.duration_s - BLEND_LEAD_S
-        if set(self._in_flight) & phase.seqs:
-            return False
+        if chunk in self._in_flight:
+            first, count = next((f, n) for p, f, n in chunk.pieces if p is phase)
+            return status.running_seq == chunk.seq and status.segment_index >= first + count
         return not status.moving or bool(self._in_flight)
 
     def _trim_progress(self) -> None:
@@ -442,8 +515,8 @@ class PlcAxisDriver:
     def run_phase(self, q_samples, *, continues: bool = False, on_status: StatusHook | None = None) -> PlcStatus:
         """Execute one phase to its end (with `continues`, to just before it), paced by the clock."""
         ticket = self.begin_phase(q_samples, continues=continues)
-        phase = self._phases[-1]
-        deadline = self._clock() + phase.duration_s + PHASE_GRACE_S
+        duration_s = self._phases[-1].duration_s
+        deadline = self._clock() + duration_s + PHASE_GRACE_S
         while True:
             status = self.service()
             if status.faulted:
@@ -454,7 +527,7 @@ class PlcAxisDriver:
                 return status
             if self._clock() > deadline:
                 self.stop()
-                raise PlcError(f"phase of {phase.duration_s:.2f} s did not finish within {PHASE_GRACE_S:.1f} s extra")
+                raise PlcError(f"phase of {duration_s:.2f} s did not finish within {PHASE_GRACE_S:.1f} s extra")
             self._sleep(self.poll_s)
 
     def set_valve(self, on: bool) -> PlcStatus:
@@ -479,6 +552,7 @@ class PlcAxisDriver:
         for phase in self._phases:
             self._progress[phase.ticket] = PhaseProgress(phase.started_s, True, stopped=True)
         self._phases.clear()
+        self._pending.clear()
         self._in_flight.clear()
         self._chain_end_s = None
         self._commanded = None

@@ -1,0 +1,28 @@
+"""tools/bench_plc.py: the link figures with the watchdog armed throughout, and the stress mode's tally."""
+
+import importlib.util
+from pathlib import Path
+
+BENCH = Path(__file__).resolve().parent.parent / "tools" / "bench_plc.py"
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("bench_plc", BENCH)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    return bench
+
+
+def test_link_figures_outlast_the_watchdog_because_the_heartbeat_keeps_going(capsys):
+    # 1000 RTU status reads take longer than the 2 s watchdog the bench arms.
+    assert _bench().main(["--requests", "1000", "--no-runs"]) == 0
+    out = capsys.readouterr().out
+    assert "TCP loopback: status read" in out and "RTU pty: status read" in out
+    assert "command to first pulse" in out
+
+
+def test_stress_mode_reports_clean_runs_heartbeat_gap_and_following_ratio(capsys):
+    assert _bench().main(["--stress", "1", "--stress-rtu", "0", "--stall-s", "0.2", "--burners", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "TCP: 1/1 clean" in out
+    assert "longest heartbeat gap" in out and "of the watchdog" in out and "of its limit" in out
