@@ -92,7 +92,7 @@ def test_the_twin_follows_the_plc_pulse_counters(scenario, plan):
         backend.execute(plan.phases[0])
         backend.execute(plan.phases[1])
         assert np.all(np.abs(backend.world.robot.joint_positions() - backend.joint_state().q) <= END_TOL)
-        assert backend.driver.client.url.is_loopback
+        assert backend.link.settings.url.startswith("tcp://127.0.0.1:")
     finally:
         backend.close()
 
@@ -101,7 +101,7 @@ def test_the_twin_valve_follows_the_plc_output(scenario):
     backend = PlcBackend.connect(scenario, np.random.default_rng(0), feeder=False)
     try:
         backend.set_vacuum(True)
-        assert backend.world.suction.valve_on and backend.driver.status.valve
+        assert backend.world.suction.valve_on and backend.plc_status.valve
     finally:
         backend.close()
 
@@ -115,6 +115,6 @@ def test_losing_the_link_raises_backend_error_and_positions_become_unknown(scena
             with pytest.raises(BackendError, match="PLC link lost"):
                 backend.execute(plan.phases[0])
             assert not backend.joint_state().positions_known
-            assert backend.driver.stop_requested
+            assert not backend.link.alive  # the link process ended: nothing talks to the PLC any more
         finally:
             backend.close()

@@ -49,30 +49,28 @@ def test_smoke_on_the_embedded_emulator_is_fault_free_under_cpu_burners_and_cell
     _clean(result.data)
 
 
-# A PC process that opens the PLC, starts a 6 s move on the link's thread and then only sleeps: the
-# link alone keeps the PLC alive until the process is killed or frozen.
+# A PC program that opens the PLC, starts a 6 s move through the link and then only sleeps: the link
+# process alone keeps the PLC alive until the program is killed or frozen.
 _PC = """
 import sys, time
 import numpy as np
+from hil.backend.plc import _link_settings
 from hil.config import load_scenario
 from hil.planning.plan import MotionPlanner
-from hil.plc.client import PlcClient
-from hil.plc.driver import PlcAxisDriver
-from hil.plc.link import PlcLink
+from hil.plc import link as ops
 from hil.plc.pulses import segment_times_s
 
-scenario = load_scenario("smoke")
-client = PlcClient(sys.argv[1])
-client.connect()
-link = PlcLink(PlcAxisDriver.from_scenario(client, scenario)).start()
-link.call(lambda driver: driver.open())
-home = MotionPlanner(scenario).home_state().q
-link.call(lambda driver: driver.declare_position(home))
-t = segment_times_s(6.0, link.driver.segment_ms)[:, None] / 6.0
-samples = home + (10 * t**3 - 15 * t**4 + 6 * t**5) * np.array([0.0, 1.0, 0.0, 0.0])
-link.call(lambda driver: driver.begin_phase(samples))
-print("moving", flush=True)
-time.sleep(60)
+if __name__ == "__main__":
+    scenario = load_scenario("smoke")
+    link = ops.PlcLink(_link_settings(scenario, sys.argv[1], False, record_traffic=False)).start()
+    status, segment_ms, poll_s, timing = link.call(ops.open_plc, False)
+    home = MotionPlanner(scenario).home_state().q
+    link.call(ops.declare_position, home)
+    t = segment_times_s(6.0, segment_ms)[:, None] / 6.0
+    samples = home + (10 * t**3 - 15 * t**4 + 6 * t**5) * np.array([0.0, 1.0, 0.0, 0.0])
+    link.call(ops.queue_phases, None, False, samples, False, None, False)
+    print("moving", flush=True)
+    time.sleep(60)
 """
 
 

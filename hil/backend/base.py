@@ -16,8 +16,9 @@ Contract, the same for every backend:
   and `joint_state()` tells where.
 - Losing the backend itself (link down, positions no longer known) raises `BackendError`; after
   it only `stop()` and `close()` may be called, and `joint_state().positions_known` is False.
-- `execute(phase, then=next)` names the phase that comes next; executing anything else next (or
-  calling `stop`) drops it.
+- `execute(phase, then=(next, ...))` names the phases that come next; executing anything else
+  next (or calling `stop`) drops those not yet under way. Give a blend's whole chain, up to the
+  first phase that ends at rest: the backend may start none of it until all of it is there.
 - `wait(duration_s)` lets time pass with the arm holding still: physics steps in simulation, a
   heartbeat-keeping sleep against a PLC.
 Units: z in metres, j1..j3 in radians, times in seconds; joint order (z, j1, j2, j3).
@@ -25,7 +26,7 @@ Units: z in metres, j1..j3 in radians, times in seconds; joint order (z, j1, j2,
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
@@ -99,11 +100,11 @@ class Backend(Protocol):
         """The measured joint state now."""
 
     def execute(self, phase: PhaseProfile, *, on_sample: SampleHook | None = None,
-                then: PhaseProfile | None = None) -> PhaseResult:
+                then: Sequence[PhaseProfile] = ()) -> PhaseResult:
         """Run one phase to its end; `on_sample` sees every control sample (and may call `stop`).
 
-        `then` is the phase the caller executes next, if known: a real-time backend prepares it
-        while this one runs (a blend must not wait for the caller between the two)."""
+        `then` are the phases the caller executes next, in order, as far as known: a real-time
+        backend prepares them while this one runs (a chain of blends must not wait for the caller)."""
 
     def set_vacuum(self, on: bool) -> None:
         """Open or close the vacuum valve."""

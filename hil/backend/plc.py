@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -29,11 +29,13 @@ from hil.backend.base import BackendError, JointState, PhaseResult, SampleHook, 
 from hil.config import Scenario
 from hil.errors import PlanningError
 from hil.planning.profiles import PhaseProfile
-from hil.plc.client import PlcClient, PlcCommError, PlcError, PlcNotHome, PlcStatus, Traffic
-from hil.plc.driver import PHASE_GRACE_S, START_TOLERANCE_COUNTS, PlcAxisDriver
+from hil.kinematics import load_geometry
+from hil.plc import link as ops
+from hil.plc.client import PlcCommError, PlcError, PlcNotHome, PlcStatus, Traffic, checked_plc_url
+from hil.plc.driver import PHASE_GRACE_S, START_TOLERANCE_COUNTS, LinkTiming
 from hil.plc.emulator import EmulatorThread
-from hil.plc.link import LinkReport, PlcLink
-from hil.plc.pulses import segment_times_s
+from hil.plc.link import LinkReport, LinkSettings, PlcLink
+from hil.plc.pulses import PulseScale, count_limits, segment_times_s
 from hil.plc.registers import AXIS_NAMES, AxisState
 from hil.sim.world import World
 
@@ -44,14 +46,6 @@ TWIN_OFFSET_GAIN = 0.25
 RECENT_PHASES = 8
 # Plan times tried across a reading's time uncertainty (odd: the stamp itself is one of them).
 WINDOW_SAMPLES = 9
-# A phase ending faster than this (m/s or rad/s) on some axis blends into the next one; below it,
-# the end velocity is rounding noise of a rest-to-rest profile.
-BLEND_SPEED_MIN = 1e-9
-
-
-def blends(phase: PhaseProfile) -> bool:
-    """True when the phase ends moving, so the next one must follow on the PLC without a pause."""
-    return bool(np.any(np.abs(phase.end.qd) > BLEND_SPEED_MIN))
 
 
 class PlcBackend:
@@ -59,17 +53,20 @@ class PlcBackend:
 
     real_time = True
 
-    def __init__(self, link: PlcLink, twin: World, *, emulator: EmulatorThread | None = None,
-                 clock: Callable[[], float] = time.monotonic):
+    def __init__(self, link: PlcLink, twin: World, *, segment_ms: int, timing: LinkTiming | None = None,
+                 emulator: EmulatorThread | None = None, clock: Callable[[], float] = time.monotonic):
         self.link = link
-        self.driver = link.driver
+        self.scale = link.settings.scale
+        self.segment_ms = segment_ms
+        self.timing = timing
         self.world = twin
         self._emulator = emulator
         self._clock = clock
         self._t0_s = clock()
         self._twin_t0_s = twin.time_s
-        opened = link.call(lambda driver: driver.status)  # what the PLC said last, before any poll is looked at
-        self._q = twin.robot.joint_positions() if opened is None else link.driver.joint_positions(opened)
+        opened = link.call(ops.last_status)  # what the PLC said last, before any poll is looked at
+        self._q = twin.robot.joint_positions() if opened is None else self.scale.joints(opened.positions)
+        self._status = opened
         self._twin_q = self._q.copy()  # the twin's last drive target
         self._stop_requested = False
         self._fault: str | None = None
@@ -79,11 +76,20 @@ class PlcBackend:
         self._recent: deque[tuple[PhaseProfile, int]] = deque(maxlen=RECENT_PHASES)  # for the twin's replay
         self._backlog: list[LinkReport] = []  # readings taken and not yet replayed by the twin
         self._valve_set_s = -np.inf  # link-clock time of the last valve command the twin took
-        self._ahead: tuple[PhaseProfile, int] | None = None  # the phase given ahead, and its ticket
+        self._ahead: list[tuple[PhaseProfile, int]] = []  # the phases given ahead, and their tickets
         self._vacuum_fed: bool | None = None
-        link.reports()  # readings from before the PLC was opened (a fault since reset) are not this run's
+        self._skip_stale_reports(opened)
         # Commanded (planned, at the PLC's time) vs reported pulse counts per sample, for the recording.
         self.on_pulses: Callable[[float, np.ndarray, tuple[int, ...]], None] | None = None
+
+    def _skip_stale_reports(self, opened: PlcStatus | None) -> None:
+        """Drop the readings from before the PLC was opened (a fault since reset is not this run's), until
+        one taken after it has arrived: from then on `link.latest` is this run's."""
+        deadline_s = time.monotonic() + PHASE_GRACE_S
+        since_s = -np.inf if opened is None else opened.read_at_s
+        while time.monotonic() < deadline_s:
+            if any(r.status.read_at_s >= since_s for r in self.link.reports(wait_s=self.link.poll_s)):
+                return
 
     @classmethod
     def connect(cls, scenario: Scenario, rng: np.random.Generator, *, url: str | None = None,
@@ -97,19 +103,20 @@ class PlcBackend:
         emulator = EmulatorThread.tcp().start() if url is None else None
         link = twin = None
         try:
-            client = PlcClient(url or emulator.url, allow_hardware=allow_hardware,
-                               timeout_s=scenario.backend.response_timeout_ms / 1000.0, on_traffic=on_traffic)
-            client.connect()
-            link = PlcLink(PlcAxisDriver.from_scenario(client, scenario)).start()
-            status = link.call(lambda driver: driver.open(reset=reset_fault))
+            settings = _link_settings(scenario, url or emulator.url, allow_hardware, record_traffic=on_traffic is not None)
+            link = PlcLink(settings, on_traffic=on_traffic).start()
+            status, segment_ms, poll_s, timing = link.call(ops.open_plc, reset_fault)
+            link.poll_s = poll_s
             twin = World(scenario, rng, gui=gui, feeder=feeder)
             home_q = twin.home_q()
             if AxisState.DISABLED in status.axis_states:
-                link.call(lambda driver: driver.declare_position(home_q))
+                link.call(ops.declare_position, home_q)
             else:
-                _check_at_home(link.driver, status, home_q)
-            return cls(link, twin, emulator=emulator)
+                _check_at_home(settings.scale, status, home_q)
+            return cls(link, twin, segment_ms=segment_ms, timing=timing, emulator=emulator)
         except BaseException:
+            if link is not None:
+                link.reports(wait_s=2 * link.poll_s)  # the requests so far, into the recording
             for part in (link, twin, emulator):
                 if part is not None:
                     part.close()
@@ -130,9 +137,10 @@ class PlcBackend:
     def link_figures(self) -> dict:
         """The link's timing for the run report: segment time and its arithmetic, the watchdog, and the
         longest heartbeat gap as sent (and, with the embedded emulator, as the PLC saw it)."""
-        figures = self.driver.timing.to_json() if self.driver.timing is not None else {}
-        figures["heartbeat_timeout_ms"] = self.driver.heartbeat_timeout_ms
-        figures["max_heartbeat_gap_ms"] = round(self.driver.client.max_heartbeat_gap_s * 1e3, 1)
+        figures = self.timing.to_json() if self.timing is not None else {}
+        latest = self.link.latest
+        figures["heartbeat_timeout_ms"] = self.link.settings.heartbeat_timeout_ms
+        figures["max_heartbeat_gap_ms"] = round((latest.max_heartbeat_gap_s if latest else 0.0) * 1e3, 1)
         if self._emulator is not None:
             gap_s = self._emulator.call(lambda machine, now: machine.max_heartbeat_gap_s)
             figures["plc_max_heartbeat_gap_ms"] = round(gap_s * 1e3, 1)
@@ -141,15 +149,15 @@ class PlcBackend:
     def joint_state(self) -> JointState:
         """The PLC's last reported positions (velocities are not measured: zero)."""
         latest = self.link.latest
-        q = self._q if latest is None else self.driver.joint_positions(latest.status)
-        known = not self._lost and self.link.error is None and self.driver.positions_known
+        q = self._q if latest is None else self.scale.joints(latest.status.positions)
+        known = not self._lost and self.link.error is None and (latest is None or latest.positions_known)
         return JointState(q=q.copy(), qd=np.zeros(4), time_s=self.time_s, positions_known=known)
 
     def execute(self, phase: PhaseProfile, *, on_sample: SampleHook | None = None,
-                then: PhaseProfile | None = None) -> PhaseResult:
+                then: Sequence[PhaseProfile] = ()) -> PhaseResult:
         """Run one phase on the PLC and follow it with the twin; a PLC fault ends it as a result.
 
-        `then`, the phase the caller will execute next, is downloaded while this one runs."""
+        `then`, the phases the caller will execute next, are downloaded while this one runs."""
         started_s = self.time_s
         if self._lost:
             raise BackendError("PLC link lost: positions unknown")
@@ -173,32 +181,34 @@ class PlcBackend:
         finally:
             self._active = None
 
-    def _queue(self, phase: PhaseProfile, then: PhaseProfile | None) -> int:
+    def _queue(self, phase: PhaseProfile, then: Sequence[PhaseProfile]) -> int:
         """Arm `phase` on the link (the one given ahead, or a new one) and give `then` ahead; returns the ticket.
 
-        Both in one call, so the link sees a blend's successor before it starts the blend."""
-        ahead, self._ahead = self._ahead, None
-        reuse = ahead is not None and ahead[0] is phase
-        samples = None if reuse else self._samples(phase)
-        then_samples = None if then is None else self._samples(then)
-
-        def queue(driver: PlcAxisDriver) -> tuple[int, int | None]:
-            if ahead is not None and not reuse:
-                driver.discard_ahead(ahead[1])
-            ticket = ahead[1] if reuse else driver.begin_phase(samples, continues=blends(phase))
-            driver.arm(ticket)
-            if then is None:
-                return ticket, None
-            return ticket, driver.begin_phase(then_samples, continues=blends(then), armed=blends(phase))
-
-        ticket, then_ticket = self.link.call(queue)
-        if then is not None:
-            self._ahead = (then, then_ticket)
-        return ticket
+        All in one call, so the link has a blend's whole chain before it starts the blend. Phases
+        given ahead before and named again keep their place; the others are dropped."""
+        ahead, self._ahead = self._ahead, []
+        kept = 0
+        for given, want in zip(ahead, (phase, *then)):
+            if given[0] is not want:
+                break
+            kept += 1
+        reused = ahead[:kept]
+        dropped = ahead[kept:]
+        fresh = (phase, *then)[kept:]
+        # A phase is armed (may start) only behind an unbroken chain of blends from `phase`.
+        armed, chain = [], True
+        for before in (phase, *then)[:-1]:
+            chain = chain and before.ends_moving
+            armed.append(chain)
+        new = [(self._samples(p), p.ends_moving, a) for p, a in zip(fresh, ([True] + armed)[kept:])]
+        tickets = self.link.call(ops.queue_phases, [t for _, t in reused], [t for _, t in dropped], new)
+        placed = [*(t for _, t in reused), *tickets]
+        self._ahead = list(zip(then, placed[1:]))
+        return placed[0]
 
     def _samples(self, phase: PhaseProfile) -> np.ndarray:
         """The phase's planned joint positions at the PLC's segment boundaries."""
-        t = segment_times_s(phase.duration_s, self.driver.segment_ms)
+        t = segment_times_s(phase.duration_s, self.segment_ms)
         return phase.at_time(np.minimum(t, phase.duration_s))[0]
 
     def _run(self, phase: PhaseProfile, ticket: int, started_s: float, on_sample: SampleHook | None) -> PhaseResult:
@@ -238,23 +248,23 @@ class PlcBackend:
         if progress is None or progress.started_s is None or report.status.faulted:
             return None
         t_s = report.status.read_at_s - progress.started_s
-        if t_s < 0.0 or (t_s > phase.duration_s and blends(phase)):
+        if t_s < 0.0 or (t_s > phase.duration_s and phase.ends_moving):
             return None  # the counters still belong to the phase before, or already to the next one
         t_s = min(t_s, phase.duration_s)
-        measured = self.driver.joint_positions(report.status)
+        measured = self.scale.joints(report.status.positions)
         planned = _nearest_in_window(phase, t_s, report.status.read_uncertainty_s, measured)
         if self.on_pulses is not None:  # on the twin's timeline, at the reading's time
             twin_s = report.status.read_at_s - self._t0_s + self._twin_t0_s
-            self.on_pulses(twin_s, self.driver.scale.counts(planned), report.status.positions)
+            self.on_pulses(twin_s, self.scale.counts(planned), report.status.positions)
         return TrackingSample(time_s=report.status.read_at_s - self._t0_s, t_s=t_s, q_planned=planned,
                               q_measured=measured)
 
     def set_vacuum(self, on: bool) -> None:
         """Switch the PLC's vacuum valve output (the twin's valve follows it when it reaches the command's time)."""
         self._take_reports()
-        status = self._call(lambda driver: driver.set_valve(on))
+        status, self._valve_set_s = self._call(ops.set_valve, on)
+        self._status = status
         self._follow()
-        self._valve_set_s = self.driver.client.command_at_s
         self._step_twin(self._valve_set_s - self._t0_s, self.link.latest)
         self.world.suction.set_valve(status.valve)
 
@@ -262,6 +272,14 @@ class PlcBackend:
         """The PLC's vacuum switch input, as last read."""
         latest = self.link.latest
         return bool(latest.status.vacuum) if latest is not None else False
+
+    @property
+    def plc_status(self) -> PlcStatus | None:
+        """The PLC's status as last heard (a reading or a command's answer)."""
+        latest = self.link.latest
+        if latest is not None and (self._status is None or latest.status.read_at_s >= self._status.read_at_s):
+            return latest.status
+        return self._status
 
     def wait(self, duration_s: float) -> None:
         """Let wall time pass with the twin following (the link keeps the heartbeat going)."""
@@ -278,10 +296,10 @@ class PlcBackend:
     def stop(self) -> None:
         """Ask the PLC for a ramped stop; inside `execute` (from the sample hook) the phase ends once stopped."""
         self._stop_requested = True
-        self._ahead = None
+        self._ahead = []
         if not self._lost:
             try:
-                self._call(lambda driver: driver.stop())
+                self._call(ops.stop)
             except BackendError:
                 pass  # the link is gone: the PLC's watchdog stops the axes
 
@@ -297,10 +315,10 @@ class PlcBackend:
 
     # ------------------------------------------------------------ following the PLC
 
-    def _call(self, fn):
-        """`fn(driver)` on the link; a lost link or a refused command is a BackendError."""
+    def _call(self, fn, *args):
+        """`fn(driver, *args)` on the link; a lost link or a refused command is a BackendError."""
         try:
-            return self.link.call(fn)
+            return self.link.call(fn, *args)
         except PlcCommError as exc:
             raise self._lost_link(exc) from None
         except TimeoutError:
@@ -318,7 +336,8 @@ class PlcBackend:
         self._backlog.extend(reports)
         for report in reports:
             status = report.status
-            self._q = self.driver.joint_positions(status)
+            self._q = self.scale.joints(status.positions)
+            self._status = status
             if status.faulted and (self._fault is None or self._fault.startswith("PLC refused")):
                 self._fault = f"PLC fault {status.fault.name}"  # the cause of a refusal that came with it
             elif report.refusal and self._fault is None:
@@ -337,8 +356,8 @@ class PlcBackend:
             if latest is not None and not latest.status.moving:
                 break
         if recover and self._fault is None:
-            status = self._call(lambda driver: driver.recover())
-            self._q = self.driver.joint_positions(status)
+            status = self._call(ops.recover)
+            self._q, self._status = self.scale.joints(status.positions), status
 
     def _follow(self) -> None:
         """Replay the readings taken since the last call on the twin, each at its own time.
@@ -383,7 +402,7 @@ class PlcBackend:
         per reading: an observer with a time constant of a few polls.
         """
         start, dt_s = self._twin_q, self.world.dt_s
-        target = self.driver.joint_positions(report.status)
+        target = self.scale.joints(report.status.positions)
         fraction = (np.arange(1, steps + 1) / steps)[:, None]
         twin_s = self.world.time_s - self._twin_t0_s  # backend time the twin has reached
         times_s = self._t0_s + twin_s + dt_s * np.arange(steps + 1)  # the same, on the link's clock
@@ -424,9 +443,21 @@ def _nearest_in_window(phase: PhaseProfile, t_s: float, uncertainty_s: float, me
     return planned[nearest, np.arange(planned.shape[1])]
 
 
-def _check_at_home(driver: PlcAxisDriver, status: PlcStatus, home_q: np.ndarray) -> None:
+def _link_settings(scenario: Scenario, url: str, allow_hardware: bool, *, record_traffic: bool) -> LinkSettings:
+    """The link's settings from the scenario's motors, joint limits and backend timing."""
+    scale = PulseScale.from_motors(scenario.motors)
+    backend = scenario.backend
+    return LinkSettings(
+        url=str(checked_plc_url(url, allow_hardware=allow_hardware)), allow_hardware=allow_hardware,
+        timeout_s=backend.response_timeout_ms / 1000.0, scale=scale, segment_ms=round(backend.segment_ms),
+        heartbeat_timeout_ms=round(backend.heartbeat_timeout_ms), poll_s=backend.poll_ms / 1000.0,
+        limits=count_limits(load_geometry(scenario.robot.urdf), scale), record_traffic=record_traffic,
+    )
+
+
+def _check_at_home(scale: PulseScale, status: PlcStatus, home_q: np.ndarray) -> None:
     """Refuse a PLC whose referenced axes stand away from home: the plan starts at home."""
-    offset = np.abs(np.asarray(status.positions) - driver.scale.counts(home_q))
+    offset = np.abs(np.asarray(status.positions) - scale.counts(home_q))
     if offset.max() > START_TOLERANCE_COUNTS:
         axis = int(np.argmax(offset))
         raise PlcNotHome(

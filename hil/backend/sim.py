@@ -12,6 +12,8 @@ unbroken timeline. `stop()` holds the arm where it stands at once (the simulator
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from hil.backend.base import JointState, PhaseResult, SampleHook, TrackingSample
@@ -61,7 +63,7 @@ class SimBackend:
         return JointState(q=robot.joint_positions(), qd=robot.joint_velocities(), time_s=self.time_s)
 
     def execute(self, phase: PhaseProfile, *, on_sample: SampleHook | None = None,
-                then: PhaseProfile | None = None) -> PhaseResult:
+                then: Sequence[PhaseProfile] = ()) -> PhaseResult:
         """Step the physics along the phase and report the largest tracking error per axis."""
         self._check_start(phase)
         self._stop_requested = False

@@ -66,6 +66,11 @@ def _frozen(*arrays: np.ndarray) -> None:
         array.setflags(write=False)
 
 
+# A phase ending faster than this (m/s or rad/s) on some axis blends into the next one; below it,
+# the end velocity is rounding noise of a rest-to-rest profile.
+END_SPEED_MIN = 1e-9
+
+
 @dataclass(frozen=True)
 class AxisState:
     """Position, velocity and acceleration of the four axes at one instant (SI)."""
@@ -182,6 +187,11 @@ class PhaseProfile:
     def duration_s(self) -> float:
         """Length of the phase."""
         return float(self.knots_t_s[-1])
+
+    @property
+    def ends_moving(self) -> bool:
+        """True when some axis still moves at the end (a blend into the next phase)."""
+        return bool(np.any(np.abs(self.end.qd) > END_SPEED_MIN))
 
     @property
     def is_dwell(self) -> bool:

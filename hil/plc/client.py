@@ -71,6 +71,10 @@ class PlcRejected(PlcError):
         super().__init__(f"PLC refused {command.name}: {result.name}{state}")
         self.command = command
         self.result = result
+        self.status = status
+
+    def __reduce__(self):
+        return type(self), (self.command, self.result, self.status)
 
 
 class PlcNotHome(PlcError):
@@ -83,6 +87,9 @@ class PlcFault(PlcError):
     def __init__(self, status: "PlcStatus"):
         super().__init__(f"PLC fault {status.fault.name}; axes {', '.join(s.name for s in status.axis_states)}")
         self.status = status
+
+    def __reduce__(self):
+        return type(self), (self.status,)
 
 
 # ---------------------------------------------------------------- URLs
@@ -126,7 +133,8 @@ class PlcUrl:
 
     def __str__(self) -> str:
         if not self.serial:
-            return f"tcp://{self.host}:{self.port}?station={self.station}"
+            host = f"[{self.host}]" if ":" in self.host else self.host  # an IPv6 address
+            return f"tcp://{host}:{self.port}?station={self.station}"
         return (f"{self.scheme}://{self.host}?baud={self.baud}&parity={self.parity}&bytesize={self.bytesize}"
                 f"&stopbits={self.stopbits}&station={self.station}")
 
@@ -381,6 +389,10 @@ class PlcClient:
                 self.write_words(FIELDS["heartbeat_timeout_ms"].d, [0], kind="disarm")
         except PlcCommError:
             pass
+        self._modbus.close()
+
+    def close_without_disarm(self) -> None:
+        """Close the link and leave the watchdog armed, so it trips: for a PC side that is going away uncleanly."""
         self._modbus.close()
 
     def __enter__(self) -> "PlcClient":
