@@ -94,8 +94,10 @@ FOLLOWING_LAG_S = 0.03
 # The arm counts as clear of the camera when every sampled point of it projects at least this far
 # outside the image (the links are 50 mm wide, ~30 px at the arm's height).
 ARM_CLEAR_MARGIN_PX = 40.0
-# Box poses are recorded at this rate (the recorder's scene rate).
+# The robot and every box are recorded at this rate (the recorder's scene rate), whatever the cell does.
 SCENE_DT_S = 1.0 / 30.0
+# A held box whose bottom is this far above the belt has left it: its vision points are cleared.
+_OFF_BELT_M = 0.005
 # Height of the arm links above the tool point (URDF: the quill drop).
 _ARM_ABOVE_TOOL_M = 0.15
 
@@ -208,7 +210,8 @@ class CellRun:
         self._camera_trouble: tuple[str, float] | None = None  # (kind, since_s) of a bad-frame or turned-box episode
         self._camera_retry_s = -math.inf
         self._turned_yaw_rad: float | None = None  # yaw of the last image of a turned box at the stop
-        self._last_scene_s = -math.inf
+        self._scene_bucket: int | None = None  # scene interval recorded last
+        self._lifted_box: int | None = None  # number of the box last seen leaving the belt
         self._phase: PhaseProfile | None = None
         # Per control sample of the running phase: (time, time into the phase, valve open, switch
         # made), one tuple per sample so that an interrupt cannot leave the columns uneven.
@@ -252,10 +255,11 @@ class CellRun:
             plan = self._plan(lambda: self._planner.plan_box(slot, state, sighting.pick), sighting.box)
         phases = plan.phases[:-1]
         try:
-            for phase, then in zip(phases, phases[1:]):
-                self._run_phase(phase, sighting.box, then=then)
+            for index, phase in enumerate(phases[:-1]):
+                self._run_phase(phase, sighting.box, then=lookahead(phase, phases[index + 1:]))
             back, following = self._plan_ahead(slot, sighting.box, phases[-1].end)
-            self._run_phase(phases[-1], sighting.box, then=back)
+            upcoming = () if back is None else (back, *(following.phases if following else ()))
+            self._run_phase(phases[-1], sighting.box, then=lookahead(phases[-1], upcoming))
         except _BoxLost:
             return self._rehome(slot, sighting.box), None
         self._on_progress(len(self._placements), self.scenario.boxes.count, self.world.time_s)
@@ -284,7 +288,7 @@ class CellRun:
                 self._try_sighting()
             target = None if self._next is None else self._next.pick
             back = self._plan(lambda: self._planner.plan_return(slot, start, target), box)
-        self._run_phase(back, box, then=None if following is None else following.phases[0])
+        self._run_phase(back, box, then=lookahead(back, following.phases if following else ()))
         if more and self._next is None:
             self._next = self._wait_for_box()
         return back.end, following
@@ -294,8 +298,8 @@ class CellRun:
         self.backend.set_vacuum(False)
         here = AxisState.at_rest(self.backend.joint_state().q)
         phases = self._plan(lambda: self._planner.plan_rehome(slot, here), box)
-        for phase, then in zip(phases, (*phases[1:], None)):
-            self._run_phase(phase, box, then=then)
+        for index, phase in enumerate(phases):
+            self._run_phase(phase, box, then=lookahead(phase, phases[index + 1:]))
         if self._next is None:
             self._next = self._wait_for_box()
         return phases[-1].end
@@ -308,7 +312,7 @@ class CellRun:
 
     # ------------------------------------------------------------ phases and their signals
 
-    def _run_phase(self, phase: PhaseProfile, box: int, *, then: PhaseProfile | None = None) -> PhaseResult:
+    def _run_phase(self, phase: PhaseProfile, box: int, *, then: tuple[PhaseProfile, ...] = ()) -> PhaseResult:
         self._phase, self._box = phase, box
         cell = self._planner.cells[phase.box - 1]
         self.recorder.phase(self.world.time_s, phase.name, box=box, detail=f"cell {cell.index}")
@@ -347,8 +351,6 @@ class CellRun:
         self.report.control_samples += 1
         switch_made = self.backend.vacuum_switch()
         self._samples.append((t_s, sample.t_s, self.world.suction.valve_on, switch_made))
-        if t_s - self._last_scene_s >= SCENE_DT_S:
-            self._record_boxes(t_s)
         if self._stop_cause is None and not self._box_lost:
             self._watch(sample, switch_made)
         if self._next is None and self._phase.name in ("descend_place", "release", "lift_place") and self._may_render():
@@ -568,7 +570,7 @@ class CellRun:
             report.stack_valid = False
             return
         stack = measure_stack(self.world, self._placements, settle_s=self.scenario.stack.settle_s)
-        self._record_boxes(self.world.time_s)
+        self._record_scene(self.world.time_s)
         report.stack_valid = stack.stable
         report.placement_errors_m = [b.position_error_norm_m for b in stack.boxes]
         report.max_tilt_deg = float(rad_to_deg(stack.max_tilt_rad))
@@ -602,6 +604,10 @@ class CellRun:
         camera = self._rig.camera
         self.recorder.camera_model(camera.world_from_camera, camera.intrinsics.matrix(),
                                    width_px=self.scenario.camera.width_px, height_px=self.scenario.camera.height_px)
+        if not isinstance(self.recorder, NullRecorder):
+            # On every physics step, so that waits, jams and the settle window are in the scene too.
+            self.world.add_step_hook(self._record_scene_step)
+            self._record_scene(self.world.time_s)
 
     def _record_samples(self, phase: PhaseProfile) -> None:
         # Once per phase, vectorised: per-sample evaluation and recording cost more than the physics.
@@ -611,19 +617,32 @@ class CellRun:
         self.recorder.joint_states(times_s, *phase.evaluate(np.asarray(phase_t_s)))
         self.recorder.suction_series(times_s, valve_open=valve_open, switch_made=switch_made)
 
-    def _record_boxes(self, t_s: float) -> None:
+    def _record_scene_step(self) -> None:
+        """World step hook: the scene at the first physics step of each scene interval."""
+        t_s = self.world.time_s
+        if math.floor(t_s / SCENE_DT_S + 1e-9) != self._scene_bucket:  # the bias as the recorder's
+            self._record_scene(t_s)
+
+    def _record_scene(self, t_s: float) -> None:
+        """The robot and every box from the physics (the PLC's twin on a PLC run); placed boxes unlabelled."""
+        self._scene_bucket = math.floor(t_s / SCENE_DT_S + 1e-9)
+        self.recorder.robot(t_s, self.world.robot.joint_positions())
         states = self.world.box_states()
-        self._last_scene_s = t_s
-        if not states:
-            return
+        placed = {placement.box.number for placement in self._placements}
         self.recorder.boxes(
             t_s,
             centres_m=[s.pose.position_m for s in states],
             quaternions_xyzw=[s.pose.orientation_xyzw for s in states],
             sizes_m=[s.box.size_m for s in states],
             colours=[s.box.rgb for s in states],
-            labels=[f"box {s.box.number}" for s in states],
+            labels=["" if s.box.number in placed else f"box {s.box.number}" for s in states],
         )
+        held = self.world.suction.held_box
+        if held is not None and held.number != self._lifted_box:
+            bottom_z_m = self.world.box_pose(held).position_m[2] - held.size_m[2] / 2.0
+            if bottom_z_m > self.world.conveyor.top_z_m + _OFF_BELT_M:
+                self._lifted_box = held.number
+                self.recorder.clear_vision(t_s)
 
     def _record_frame(self, t_s: float, image: np.ndarray, blobs: list[Blob]) -> None:
         self.recorder.camera_frame(
@@ -633,6 +652,18 @@ class CellRun:
             outlines_px=[b.corners_px() for b in blobs],
             labels=[b.colour or "?" for b in blobs],
         )
+
+
+def lookahead(phase: PhaseProfile, upcoming) -> tuple[PhaseProfile, ...]:
+    """What to name as `then` when executing `phase`: after a blend, its whole chain up to the first phase
+    that ends at rest (a real-time backend starts none of it before all of it is there); after a
+    phase that ends at rest, just the next phase (downloaded ahead, started when executed)."""
+    chain: list[PhaseProfile] = []
+    for following in upcoming:
+        chain.append(following)
+        if not phase.ends_moving or not following.ends_moving:
+            break
+    return tuple(chain)
 
 
 def frame_problem(image: np.ndarray) -> str | None:

@@ -1,26 +1,28 @@
 """The rerun recording of a run (the only owner of rerun).
 
 A `Recorder` streams one `.rrd` file on the simulated-time timeline `sim_time`. High-rate data
-(joint states, boxes, suction, PLC traffic) is buffered and sent as columns every `flush_every_s`
-of simulated time; camera frames and events go out at once. The file sink is attached before the
-first row, and the footer is written on `close()`, which the context manager always runs: an
-exception, Ctrl-C or SIGTERM (turned into `Terminated`) still leaves a complete file.
+(joint states, the robot and the boxes in the scene, suction, PLC traffic) is buffered and sent as
+columns every `flush_every_s` of simulated time; camera frames and events go out at once. The file
+sink is attached before the first row, and the footer is written on `close()`, which the context
+manager always runs: an exception, Ctrl-C or SIGTERM (turned into `Terminated`) still leaves a
+complete file.
 
 Entity paths (units and frames in the names; `world` is the robot frame, metres):
 
-    world/scara/**                  robot from the URDF, animated by world/scara/joints/{z,j1,j2,j3}
-    world/boxes                     every box, one batched Boxes3D per logged instant
+    world/scara/**                  robot from the URDF (solid, in its URDF colours), animated by
+                                    world/scara/joints/{z,j1,j2,j3} at the scene rate
+    world/boxes                     every box, one batched Boxes3D per scene instant; labelled as given
     world/pallet, world/conveyor    static geometry (`static_boxes`)
     world/camera                    world_from_camera; world/camera/image holds the pinhole,
                                     the JPEG frame, and detections (centroids_px, outlines_px)
-    world/vision/{estimated,true}   box positions from vision and from the physics
+    world/vision/{estimated,true}   box positions from vision and from the physics, until cleared
     plots/joint/{axis}/{quantity}   position/velocity/acceleration/jerk; z in mm, j1..j3 in deg
-    plots/suction/{valve,switch}    1 = valve open / vacuum switch made
+    plots/suction/{valve,switch}    1 = valve open / vacuum switch made; one value per change, drawn as steps
     plots/vision/error_{x,y}_mm     estimate minus truth per detected box
     plots/plc/latency_ms/{kind}     Modbus request latency by request kind
     plots/plc/pulses/{axis}/{commanded,reported}
     events                          phases (INFO), faults (WARN), the verdict (last entry)
-    report                          the run report as a Markdown document
+    report                          the run report as a Markdown document (static: shown at every time)
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ import signal
 import threading
 import uuid
 import warnings
+import xml.etree.ElementTree as ET
 from collections.abc import Iterator, Sequence
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
@@ -53,6 +56,8 @@ APPLICATION_ID = "scara_hil"
 EVENTS = "events"
 REPORT = "report"
 BOXES = "world/boxes"
+VISION_ESTIMATED = "world/vision/estimated"
+VISION_TRUE = "world/vision/true"
 CAMERA = "world/camera"
 CAMERA_IMAGE = "world/camera/image"
 ROBOT = "world/scara"
@@ -60,7 +65,14 @@ QUANTITIES = ("position", "velocity", "acceleration", "jerk")
 _LINEAR_UNITS = ("mm", "mm_s", "mm_s2", "mm_s3")
 _ANGULAR_UNITS = ("deg", "deg_s", "deg_s2", "deg_s3")
 _AXIS_COLOURS = {"z": (120, 120, 130), "j1": (31, 119, 180), "j2": (255, 127, 14), "j3": (44, 160, 44)}
-_DETECTION = (255, 0, 255)
+# Accepted detections in the colour `hil.vision.detect.draw_blobs` gives them (docs/camera.png).
+_DETECTION = (0, 230, 0)
+_TRUTH = (0, 200, 255)
+_VALVE_COLOUR, _SWITCH_COLOUR = (214, 39, 40), (31, 119, 180)
+_COMMANDED_COLOUR, _REPORTED_COLOUR = (255, 127, 14), (31, 119, 180)
+# Where the 3D view looks from and at by default (world frame, m).
+SCENE_EYE_M = (0.86, -0.61, 0.60)
+SCENE_TARGET_M = (0.42, 0.02, 0.12)
 # Frames of the URDF get this prefix so they cannot clash with another model's "base_link".
 _FRAME_PREFIX = "scara/"
 
@@ -144,42 +156,24 @@ class _Series:
 
 @dataclass
 class _Step:
-    """A two-state signal stored only at a change: the old value at the last call, the new one now."""
+    """A two-state signal stored only where it changes: one value per change, at the change's time.
+
+    Never the old value one step before the new one: the viewer averages samples that share a
+    pixel, and such a pair reads 0.5 when zoomed out. The series is drawn as a step line.
+    """
 
     series: _Series = field(default_factory=_Series)
     value: float | None = None
-    last_t_s: float = 0.0
-    stored_t_s: float = -math.inf
-
-    def change(self, t_s: float, value: float) -> None:
-        if self.value is None:
-            self._store(t_s, value)
-        elif value != self.value:
-            self._store(self.last_t_s, self.value)
-            self._store(t_s, value)
-        self.value, self.last_t_s = value, t_s
 
     def changes(self, times_s: Sequence[float], values: Sequence[float]) -> None:
-        """`change` for each of a batch of samples in time order; only the samples at a change cost."""
+        """Samples in time order; only the first one and those that differ from the one before are stored."""
         if not len(times_s):
             return
         steps = np.asarray(values, dtype=np.float64)
         previous = np.concatenate(([np.nan if self.value is None else self.value], steps[:-1]))
         for i in np.flatnonzero(steps != previous):  # NaN differs from everything: the first sample
-            if i > 0:
-                self.last_t_s = float(times_s[i - 1])
-            self.change(float(times_s[i]), float(steps[i]))
-        self.value, self.last_t_s = float(steps[-1]), float(times_s[-1])
-
-    def finish(self) -> None:
-        """Extend the line to the last call."""
-        if self.value is not None:
-            self._store(self.last_t_s, self.value)
-
-    def _store(self, t_s: float, value: float) -> None:
-        if t_s > self.stored_t_s:
-            self.series.add(t_s, value)
-            self.stored_t_s = t_s
+            self.series.add(float(times_s[i]), float(steps[i]))
+        self.value = float(steps[-1])
 
 
 def _bucket(t_s: float, dt_s: float) -> int:
@@ -198,7 +192,8 @@ class Recorder:
     """Writes a run to an `.rrd` file; use as a context manager so the file is always completed.
 
     Times are simulated seconds; positions in metres (world = robot frame), angles in radians.
-    The robot and the boxes are drawn at most once per `scene_dt_s`; every joint sample is plotted.
+    The robot (`robot`) and the boxes (`boxes`) are drawn at most once per `scene_dt_s`, the last
+    call of a run always; every joint sample (`joint_states`) is plotted.
     """
 
     def __init__(
@@ -227,20 +222,20 @@ class Recorder:
         # (times, samples x quantity x axis) per call, appended as one pair so that a signal arriving
         # mid-call cannot leave times and rows of different lengths for the final flush.
         self._joint_batches: list[tuple[np.ndarray, np.ndarray]] = []
+        self._robot_rows: list[tuple[float, np.ndarray]] = []  # (time, joint positions): one append per call
         self._robot_bucket: int | None = None
-        self._robot_unsent: tuple[np.ndarray, np.ndarray] | None = None
-        self._box_times_s: list[float] = []
-        self._box_centres: list[np.ndarray] = []
-        self._box_quats: list[np.ndarray] = []
+        self._robot_pending: tuple[float, np.ndarray] | None = None
+        self._box_rows: list[tuple[float, np.ndarray, np.ndarray]] = []  # (time, centres, quaternions) per instant
         self._box_bucket: int | None = None
         self._box_pending: tuple | None = None
         self._box_looks: tuple[np.ndarray, np.ndarray, tuple[str, ...]] | None = None
+        self._vision_shown = False
         self._series: dict[str, _Series] = {}
         self._steps: dict[str, _Step] = {}
         self._styled: set[str] = set()
         self._log_header(scenario, seed=seed, backend=backend)
-        self._valve = self._step("plots/suction/valve", "vacuum valve (1 = open)")
-        self._switch = self._step("plots/suction/switch", "vacuum switch (1 = made)")
+        self._valve = self._step("plots/suction/valve", "vacuum valve (1 = open)", _VALVE_COLOUR)
+        self._switch = self._step("plots/suction/switch", "vacuum switch (1 = made)", _SWITCH_COLOUR)
 
     # -- lifetime
 
@@ -311,7 +306,9 @@ class Recorder:
         self.joint_states([t_s], *(np.reshape(v, (1, 4)) for v in (position, velocity, acceleration, jerk)))
 
     def joint_states(self, times_s, positions, velocities, accelerations, jerks) -> None:
-        """Samples of the four axes at once: times (N), and N x 4 arrays in the units of `joint_state`."""
+        """Samples of the four axes at once: times (N), and N x 4 arrays in the units of `joint_state`.
+
+        Plotted only; the robot in the scene is drawn by `robot`."""
         times = np.asarray(times_s, dtype=np.float64)
         if not len(times):
             return
@@ -319,8 +316,20 @@ class Recorder:
         self._joint_batches.append((times, rows))
         self._advance(float(times[-1]))
 
+    def robot(self, t_s: float, position) -> None:
+        """The robot's pose in the scene from its four joint positions (z m, j1..j3 rad)."""
+        bucket = _bucket(t_s, self._scene_dt_s)
+        q = np.array(position, dtype=np.float64).reshape(4)
+        if bucket == self._robot_bucket:
+            self._robot_pending = (t_s, q)
+        else:
+            self._robot_bucket, self._robot_pending = bucket, None
+            self._robot_rows.append((t_s, q))
+        self._advance(t_s)
+
     def boxes(self, t_s: float, *, centres_m, quaternions_xyzw, sizes_m, colours, labels: Sequence[str]) -> None:
-        """Every box's pose (N x 3 centres, N x 4 quaternions) with its size, colour (0-255) and label."""
+        """Every box's pose (N x 3 centres, N x 4 quaternions, N may be 0) with its size, colour (0-255) and
+        label (an empty label draws none)."""
         bucket = _bucket(t_s, self._scene_dt_s)
         if bucket == self._box_bucket:
             # Drawn at most once per scene interval; the latest call is kept for the end of the run.
@@ -332,7 +341,7 @@ class Recorder:
         self._advance(t_s)
 
     def suction(self, t_s: float, *, valve_open: bool, switch_made: bool) -> None:
-        """Vacuum valve output and vacuum switch input; call every step, only changes are stored."""
+        """Vacuum valve output and vacuum switch input; call every step, only the changes are stored."""
         self.suction_series([t_s], valve_open=[valve_open], switch_made=[switch_made])
 
     def suction_series(self, times_s: Sequence[float], *, valve_open: Sequence[bool], switch_made: Sequence[bool]) -> None:
@@ -351,8 +360,12 @@ class Recorder:
     def pulses(self, t_s: float, commanded, reported) -> None:
         """Commanded and PLC-reported pulse counts of the four axes (z, j1, j2, j3)."""
         for axis, cmd, rep in zip(JOINT_NAMES, commanded, reported, strict=True):
-            self._scalar(f"plots/plc/pulses/{axis}/commanded", f"{axis} commanded (pulses)").add(t_s, float(cmd))
-            self._scalar(f"plots/plc/pulses/{axis}/reported", f"{axis} reported (pulses)").add(t_s, float(rep))
+            commanded_series = self._scalar(f"plots/plc/pulses/{axis}/commanded", f"{axis} commanded (pulses)",
+                                            _COMMANDED_COLOUR)
+            reported_series = self._scalar(f"plots/plc/pulses/{axis}/reported", f"{axis} reported (pulses)",
+                                           _REPORTED_COLOUR)
+            commanded_series.add(t_s, float(cmd))
+            reported_series.add(t_s, float(rep))
         self._advance(t_s)
 
     # -- camera and vision, sent at once
@@ -380,16 +393,33 @@ class Recorder:
         self._stream.log(f"{CAMERA_IMAGE}/outlines_px", rr.LineStrips2D(closed, colors=_DETECTION, radii=1.0))
 
     def vision_estimate(self, t_s: float, estimated_m, true_m, *, labels: Sequence[str] | None = None) -> None:
-        """Box positions from vision and from the physics (N x 3 each, same order); errors are plotted in mm."""
+        """Box positions from vision and from the physics (N x 3 each, same order); errors are plotted in mm.
+
+        `labels` name the points when selected in the viewer; they are not drawn, so as not to hide the box.
+        They stay until `clear_vision`.
+        """
         estimated = np.asarray(estimated_m, dtype=np.float64).reshape(-1, 3)
         truth = np.asarray(true_m, dtype=np.float64).reshape(-1, 3)
         self._at(t_s)
-        self._stream.log("world/vision/estimated", rr.Points3D(estimated, labels=labels, radii=0.002, colors=_DETECTION))
-        self._stream.log("world/vision/true", rr.Points3D(truth, radii=0.002, colors=(0, 200, 255)))
+        self._stream.log(
+            VISION_ESTIMATED,
+            rr.Points3D(estimated, labels=labels, show_labels=False, radii=0.002, colors=_DETECTION),
+        )
+        self._stream.log(VISION_TRUE, rr.Points3D(truth, radii=0.002, colors=_TRUTH))
+        self._vision_shown = True
         error_mm = m_to_mm(estimated - truth)
         for x_mm, y_mm in error_mm[:, :2]:
             self._scalar("plots/vision/error_x_mm", "x error (mm)").add(t_s, float(x_mm))
             self._scalar("plots/vision/error_y_mm", "y error (mm)").add(t_s, float(y_mm))
+
+    def clear_vision(self, t_s: float) -> None:
+        """The imaged box has left the belt: its vision points are taken out of the scene (a no-op when none)."""
+        if not self._vision_shown:
+            return
+        self._vision_shown = False
+        self._at(t_s)
+        self._stream.log(VISION_ESTIMATED, rr.Clear(recursive=False))
+        self._stream.log(VISION_TRUE, rr.Clear(recursive=False))
 
     # -- events
 
@@ -402,11 +432,11 @@ class Recorder:
         self._event(t_s, _event_text(f"fault {kind}", box, detail), rr.TextLogLevel.WARN)
 
     def verdict(self, t_s: float, *, passed: bool, summary: str, report: dict[str, Any] | None = None) -> None:
-        """The run's verdict, the last event (`verdict PASS: ...`), and the report as a document."""
+        """The run's verdict, the last event (`verdict PASS: ...`), and the report as a static document."""
         if report is not None:
-            self._at(t_s)
+            # Static, so that the report view shows it wherever the time cursor is.
             text = f"# Run report\n\n```json\n{json.dumps(report, indent=2)}\n```\n"
-            self._stream.log(REPORT, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN))
+            self._stream.log(REPORT, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
         level = rr.TextLogLevel.INFO if passed else rr.TextLogLevel.ERROR
         self._event(t_s, f"verdict {'PASS' if passed else 'FAIL'}: {summary}", level)
 
@@ -429,6 +459,7 @@ class Recorder:
         self._stream.send_recording_name(f"{scenario.name} seed {seed} ({backend})")
         self._stream.send_property("run", rr.AnyValues(scenario=scenario.name, seed=seed, backend=backend))
         self._tree.log_urdf_to_recording(self._stream)
+        self._log_solid_robot(scenario.robot.urdf)
         # The robot frame is the world frame: hang the URDF root on the `world` entity.
         root = _FRAME_PREFIX + self._tree.root_link().name
         self._stream.log(f"{ROBOT}/mount", rr.Transform3D(parent_frame="tf#/world", child_frame=root), static=True)
@@ -437,19 +468,34 @@ class Recorder:
                 name = f"{axis} {quantity} ({_unit_label(axis, quantity)})"
                 self._style(joint_series_path(axis, quantity), name, _AXIS_COLOURS[axis])
 
+    def _log_solid_robot(self, urdf: Path) -> None:
+        # The URDF loader draws primitives with a transparent fill and takes the URDF colours for
+        # linear ones (pale); pybullet and docs/scene.png show them solid, as written.
+        for link_name, visuals in _urdf_visuals(urdf).items():
+            paths = self._tree.get_visual_geometry_paths(link_name)
+            for path, (geometry, rgba) in zip(paths, visuals):
+                archetype = {"box": rr.Boxes3D, "cylinder": rr.Cylinders3D}.get(geometry)
+                if archetype is not None:
+                    colour = None if rgba is None else np.round(np.asarray(rgba) * 255.0).astype(np.uint8)
+                    self._stream.log(path, archetype.from_fields(colors=colour, fill_mode="solid"), static=True)
+
     def _style(self, path: str, name: str, colour=None, *, stepped: bool = False) -> None:
         self._styled.add(path)
-        mode = rr.components.InterpolationMode.StepAfter if stepped else None
-        self._stream.log(path, rr.SeriesLines(names=name, colors=colour, interpolation_mode=mode), static=True)
+        if stepped:
+            # A step line, and no averaging of neighbouring samples: a two-state signal reads 0 or 1 at any zoom.
+            style = rr.SeriesLines(names=name, colors=colour, interpolation_mode="StepAfter", aggregation_policy="Off")
+        else:
+            style = rr.SeriesLines(names=name, colors=colour)
+        self._stream.log(path, style, static=True)
 
-    def _scalar(self, path: str, name: str) -> _Series:
+    def _scalar(self, path: str, name: str, colour=None) -> _Series:
         if path not in self._styled:
-            self._style(path, name)
+            self._style(path, name, colour)
         return self._series.setdefault(path, _Series())
 
-    def _step(self, path: str, name: str) -> _Step:
+    def _step(self, path: str, name: str, colour=None) -> _Step:
         if path not in self._styled:
-            self._style(path, name, stepped=True)
+            self._style(path, name, colour, stepped=True)
         return self._steps.setdefault(path, _Step())
 
     def _at(self, t_s: float) -> None:
@@ -476,12 +522,12 @@ class Recorder:
 
     def _add_boxes(self, t_s, centres_m, quaternions_xyzw, sizes_m, colours, labels) -> None:
         centres = np.array(centres_m, dtype=np.float64).reshape(-1, 3)
+        if not len(centres) and self._box_looks is None:
+            return  # no box yet: nothing to draw or to clear
         quats = np.array(quaternions_xyzw, dtype=np.float64).reshape(-1, 4)
-        looks = (np.array(sizes_m, dtype=np.float64), np.array(colours), tuple(labels))
+        looks = (np.array(sizes_m, dtype=np.float64).reshape(-1, 3), np.array(colours), tuple(labels))
         if self._box_looks is not None and _same_looks(looks, self._box_looks):
-            self._box_times_s.append(t_s)
-            self._box_centres.append(centres)
-            self._box_quats.append(quats)
+            self._box_rows.append((t_s, centres, quats))
             return
         # Sizes, colours and labels are sent only when the set of boxes changes; poses every time.
         self._box_looks = looks
@@ -496,11 +542,9 @@ class Recorder:
 
     def _flush(self, *, final: bool) -> None:
         self._flushed_t_s = self._last_t_s
-        self._flush_joints(final=final)
+        self._flush_joints()
+        self._flush_robot(final=final)
         self._flush_boxes(final=final)
-        if final:
-            for step in self._steps.values():
-                step.finish()
         for path, series in (*self._series.items(), *((p, s.series) for p, s in self._steps.items())):
             if series.times_s:
                 times_s, values = series.times_s[:], series.values[:]
@@ -508,31 +552,27 @@ class Recorder:
                 series.values.clear()
                 self._stream.send_columns(path, indexes=[_time_column(times_s)], columns=rr.Scalars.columns(scalars=values))
 
-    def _flush_joints(self, *, final: bool) -> None:
-        if self._joint_batches:
-            batches, self._joint_batches = self._joint_batches, []
-            times_s = np.concatenate([times for times, _ in batches])
-            rows = np.concatenate([rows for _, rows in batches])
-            index = [_time_column(times_s)]
-            for a, axis in enumerate(JOINT_NAMES):
-                to_human = m_to_mm if axis == "z" else rad_to_deg
-                for q, quantity in enumerate(QUANTITIES):
-                    scalars = rr.Scalars.columns(scalars=to_human(rows[:, q, a]))
-                    self._stream.send_columns(joint_series_path(axis, quantity), indexes=index, columns=scalars)
-            keep = self._scene_samples(times_s)
-            if keep.any():
-                self._send_robot(times_s[keep], rows[keep, 0])
-            self._robot_unsent = None if keep[-1] else (times_s[-1:], rows[-1:, 0])
-        if final and self._robot_unsent is not None:
-            self._send_robot(*self._robot_unsent)
-            self._robot_unsent = None
+    def _flush_joints(self) -> None:
+        if not self._joint_batches:
+            return
+        batches, self._joint_batches = self._joint_batches, []
+        times_s = np.concatenate([times for times, _ in batches])
+        rows = np.concatenate([rows for _, rows in batches])
+        index = [_time_column(times_s)]
+        for a, axis in enumerate(JOINT_NAMES):
+            to_human = m_to_mm if axis == "z" else rad_to_deg
+            for q, quantity in enumerate(QUANTITIES):
+                scalars = rr.Scalars.columns(scalars=to_human(rows[:, q, a]))
+                self._stream.send_columns(joint_series_path(axis, quantity), indexes=index, columns=scalars)
 
-    def _scene_samples(self, times_s: np.ndarray) -> np.ndarray:
-        buckets = np.floor(times_s / self._scene_dt_s + 1e-9).astype(np.int64)
-        previous = np.concatenate(([self._robot_bucket if self._robot_bucket is not None else buckets[0] - 1], buckets[:-1]))
-        keep = buckets != previous
-        self._robot_bucket = int(buckets[-1])
-        return keep
+    def _flush_robot(self, *, final: bool) -> None:
+        if final and self._robot_pending is not None:
+            self._robot_rows.append(self._robot_pending)
+            self._robot_pending = None
+        if not self._robot_rows:
+            return
+        rows, self._robot_rows = self._robot_rows, []
+        self._send_robot([t_s for t_s, _ in rows], np.vstack([q for _, q in rows]))
 
     def _send_robot(self, times_s, positions) -> None:
         index = [_time_column(times_s)]
@@ -544,14 +584,14 @@ class Recorder:
         if final and self._box_pending is not None:
             self._add_boxes(*self._box_pending)
             self._box_pending = None
-        if not self._box_times_s:
+        if not self._box_rows:
             return
-        lengths = [len(c) for c in self._box_centres]
+        rows, self._box_rows = self._box_rows, []
         columns = rr.Boxes3D.columns(
-            centers=np.concatenate(self._box_centres), quaternions=np.concatenate(self._box_quats)
-        ).partition(lengths)
-        self._stream.send_columns(BOXES, indexes=[_time_column(self._box_times_s)], columns=columns)
-        self._box_times_s, self._box_centres, self._box_quats = [], [], []
+            centers=np.concatenate([centres for _, centres, _ in rows]),
+            quaternions=np.concatenate([quats for _, _, quats in rows]),
+        ).partition([len(centres) for _, centres, _ in rows])
+        self._stream.send_columns(BOXES, indexes=[_time_column([t_s for t_s, _, _ in rows])], columns=columns)
 
 
 class NullRecorder:
@@ -583,6 +623,9 @@ class NullRecorder:
     def suction_series(self, times_s, *, valve_open, switch_made) -> None:
         """Ignored."""
 
+    def robot(self, t_s: float, position) -> None:
+        """Ignored."""
+
     def boxes(self, t_s: float, *, centres_m, quaternions_xyzw, sizes_m, colours, labels) -> None:
         """Ignored."""
 
@@ -599,6 +642,9 @@ class NullRecorder:
         """Ignored."""
 
     def vision_estimate(self, t_s: float, estimated_m, true_m, *, labels=None) -> None:
+        """Ignored."""
+
+    def clear_vision(self, t_s: float) -> None:
         """Ignored."""
 
     def phase(self, t_s: float, name: str, *, box: int | None = None, detail: str = "") -> None:
@@ -625,6 +671,27 @@ def open_recorder(
 
 def _same_looks(a, b) -> bool:
     return a[2] == b[2] and a[0].shape == b[0].shape and np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+
+
+def _urdf_visuals(urdf: Path) -> dict[str, list[tuple[str, tuple[float, ...] | None]]]:
+    """Per link, in file order, each visual's geometry kind (`box`, `cylinder`, ...) and RGBA colour (0-1)."""
+    root = ET.parse(urdf).getroot()
+    named = {m.get("name"): m.find("color") for m in root.findall("material")}
+    visuals: dict[str, list[tuple[str, tuple[float, ...] | None]]] = {}
+    for link in root.findall("link"):
+        entries = visuals.setdefault(link.get("name"), [])
+        for visual in link.findall("visual"):
+            geometry = visual.find("geometry")
+            kind = geometry[0].tag if geometry is not None and len(geometry) else ""
+            material = visual.find("material")
+            colour = None
+            if material is not None:
+                colour = material.find("color")
+                if colour is None:
+                    colour = named.get(material.get("name"))
+            rgba = None if colour is None else tuple(float(v) for v in colour.get("rgba", "").split())
+            entries.append((kind, rgba if rgba and len(rgba) == 4 else None))
+    return visuals
 
 
 def _event_text(name: str, box: int | None, detail: str) -> str:
@@ -656,13 +723,20 @@ def _blueprint() -> rrb.Blueprint:
         rrb.TimeSeriesView(name="vision error (mm)", origin="/plots/vision"),
         name="suction & vision",
     )
+    # One plot per axis: z counts in the tens of thousands would flatten j1-j3 in a shared one.
+    pulse_views = [
+        rrb.TimeSeriesView(name=f"{axis} pulses: commanded vs reported", origin=f"/plots/plc/pulses/{axis}")
+        for axis in JOINT_NAMES
+    ]
     plc_tab = rrb.Vertical(
-        rrb.TimeSeriesView(name="Modbus latency (ms)", origin="/plots/plc/latency_ms"),
-        rrb.TimeSeriesView(name="pulses: commanded vs reported", origin="/plots/plc/pulses"),
-        name="PLC",
+        rrb.TimeSeriesView(name="Modbus latency (ms)", origin="/plots/plc/latency_ms"), *pulse_views, name="PLC"
     )
     scene = rrb.Spatial3DView(
-        name="cell (world frame, m)", origin="/world", contents=["+ /world/**", f"- /{ROBOT}/collision_geometries/**"]
+        name="cell (world frame, m)",
+        origin="/world",
+        contents=["+ /world/**", f"- /{ROBOT}/collision_geometries/**"],
+        # The view of docs/scene.png: arm, pallet and the end of the belt, not the whole scene's bounds.
+        eye_controls=rrb.EyeControls3D(position=SCENE_EYE_M, look_target=SCENE_TARGET_M, eye_up=(0.0, 0.0, 1.0)),
     )
     left = rrb.Vertical(
         scene,

@@ -65,7 +65,7 @@ def _boxes(recorder, t_s: float, count: int) -> None:
 
 
 def _record_run(recorder, *, steps: int, boxes: int = 3) -> None:
-    """A small run through the whole API: every step logs joints, boxes and suction."""
+    """A small run through the whole API: every step logs joints, the robot, boxes and suction."""
     recorder.static_boxes("pallet", centres_m=[(0.5, -0.14, 0.095)], sizes_m=[(0.16, 0.19, 0.01)], colours=[(150, 110, 60)])
     recorder.static_boxes("conveyor", centres_m=[(0.85, 0.2, 0.09)], sizes_m=[(0.8, 0.16, 0.02)], colours=[(60, 60, 60)])
     world_from_camera = np.eye(4)
@@ -78,6 +78,7 @@ def _record_run(recorder, *, steps: int, boxes: int = 3) -> None:
         t_s = k * DT_S
         q = _q(t_s)
         recorder.joint_state(t_s, q, np.cos(q), -np.sin(q), -np.cos(q))
+        recorder.robot(t_s, q)
         _boxes(recorder, t_s, min(boxes, k // per_box + 1))
         recorder.suction(t_s, valve_open=(k % per_box) >= per_box // 2, switch_made=(k % per_box) >= per_box // 2 + 3)
         if k % per_box == 0:
@@ -113,9 +114,10 @@ def test_recording_holds_robot_boxes_camera_plots_events_and_blueprint(recorded)
     expected = {
         "world/boxes", "world/camera/image", "world/camera/image/outlines_px", "world/camera/image/centroids_px",
         "world/vision/estimated", "world/vision/true", "plots/vision/error_x_mm", "plots/vision/error_y_mm",
-        "plots/suction/valve", "plots/suction/switch", "events", "report",
+        "plots/suction/valve", "plots/suction/switch", "events",
     }
     assert expected <= set(timed)
+    assert "report" in static and "report" not in timed
     assert summary["complete"] is True
     assert summary["blueprint"] is True
     assert summary["properties"] == {"scenario": "smoke", "seed": 7, "backend": "sim"}
@@ -180,18 +182,19 @@ def _valve_series(path):
     return values, times
 
 
-def test_suction_stores_only_the_changes_as_a_staircase(tmp_path, smoke):
+def test_suction_stores_one_value_per_change_at_the_change(tmp_path, smoke):
+    # Never the old value one step before the new one: the viewer would average the pair to 0.5.
     path = tmp_path / "suction.rrd"
     with Recorder(path, smoke, seed=0) as recorder:
         for k in range(100):
             recorder.suction(k * DT_S, valve_open=30 <= k < 60, switch_made=False)
     values, times = _valve_series(path)
-    assert values == [0.0, 0.0, 1.0, 1.0, 0.0, 0.0]
-    assert times == pytest.approx([0.0, 29 * DT_S, 30 * DT_S, 59 * DT_S, 60 * DT_S, 99 * DT_S], abs=1e-9)
+    assert values == [0.0, 1.0, 0.0]
+    assert times == pytest.approx([0.0, 30 * DT_S, 60 * DT_S], abs=1e-9)
 
 
-def test_suction_in_batches_stores_the_same_staircase_as_sample_by_sample(tmp_path, smoke):
-    # Batches split right at a change and in between: the staircase must not notice.
+def test_suction_in_batches_stores_the_same_changes_as_sample_by_sample(tmp_path, smoke):
+    # Batches split right at a change and in between: the changes must not notice.
     valve = [30 <= k < 60 or k == 75 for k in range(100)]
     with Recorder(tmp_path / "one.rrd", smoke, seed=0) as recorder:
         for k in range(100):
@@ -201,8 +204,86 @@ def test_suction_in_batches_stores_the_same_staircase_as_sample_by_sample(tmp_pa
             recorder.suction_series([k * DT_S for k in range(lo, hi)], valve_open=valve[lo:hi],
                                     switch_made=[False] * (hi - lo))
     one, batches = _valve_series(tmp_path / "one.rrd"), _valve_series(tmp_path / "batches.rrd")
-    assert one[0] == batches[0] == [0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0]
+    assert one[0] == batches[0] == [0.0, 1.0, 0.0, 1.0, 0.0]
     assert batches[1] == pytest.approx(one[1], abs=1e-12)
+    assert batches[1] == pytest.approx([0.0, 30 * DT_S, 60 * DT_S, 75 * DT_S, 76 * DT_S], abs=1e-9)
+
+
+def _static_columns(path, entity: str) -> dict:
+    columns = {}
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path == entity and chunk.is_static:
+            batch = chunk.to_record_batch()
+            columns.update({name: batch.column(name).to_pylist() for name in batch.schema.names
+                            if not name.startswith("rerun.")})
+    return columns
+
+
+def test_two_state_signals_are_step_lines_without_averaging(recorded):
+    path, _ = recorded
+    for signal_path in ("/plots/suction/valve", "/plots/suction/switch"):
+        style = _static_columns(path, signal_path)
+        assert style["SeriesLines:interpolation_mode"] == [[rr.components.InterpolationMode.StepAfter.value]]
+        assert style["SeriesLines:aggregation_policy"] == [[rr.components.AggregationPolicy.Off.value]]
+
+
+def test_robot_is_drawn_solid_in_its_urdf_colours(recorded):
+    path, _ = recorded
+    link = _static_columns(path, "/world/scara/visual_geometries/link1/visual_0")  # orange 0.95 0.45 0.10
+    assert link["Boxes3D:fill_mode"] == [[rr.components.FillMode.Solid.value]]
+    assert link["Boxes3D:colors"] == [[(242 << 24) | (115 << 16) | (26 << 8) | 255]]
+    cup = _static_columns(path, "/world/scara/visual_geometries/cup/visual_0")
+    assert cup["Cylinders3D:fill_mode"] == [[rr.components.FillMode.Solid.value]]
+
+
+def test_the_report_is_static_so_it_shows_at_every_time(recorded):
+    path, summary = recorded
+    assert summary["static"]["report"] == 1
+    assert "boxes_placed" in _static_columns(path, "/report")["TextDocument:text"][0][0]
+
+
+def test_vision_points_are_unlabelled_on_screen_and_cleared_when_asked(tmp_path, smoke):
+    path = tmp_path / "vision.rrd"
+    with Recorder(path, smoke, seed=0) as recorder:
+        recorder.clear_vision(0.5)  # nothing shown yet: nothing logged
+        recorder.vision_estimate(1.0, [(0.45, 0.2, 0.11)], [(0.45, 0.2, 0.11)], labels=["box 1"])
+        recorder.clear_vision(2.0)
+        recorder.clear_vision(2.5)  # already cleared
+    rows = []
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path == "/world/vision/estimated" and not chunk.is_static:
+            batch = chunk.to_record_batch()
+            names = batch.schema.names
+            for i, t_ns in enumerate(_times_ns(batch)):
+                kind = "clear" if "Clear:is_recursive" in names else "points"
+                shown = batch.column("Points3D:show_labels").to_pylist()[i] if kind == "points" else None
+                rows.append((t_ns / 1e9, kind, shown))
+    assert sorted(rows) == [(1.0, "points", [False]), (2.0, "clear", None)]
+
+
+def test_boxes_may_come_and_all_go(tmp_path, smoke):
+    path = tmp_path / "boxes.rrd"
+    with Recorder(path, smoke, seed=0) as recorder:
+        _boxes(recorder, 0.0, 0)  # before the first box: nothing to draw
+        _boxes(recorder, 0.1, 2)
+        _boxes(recorder, 0.2, 0)  # every box gone: an empty set clears them
+    counts = []
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path == "/world/boxes" and not chunk.is_static:
+            batch = chunk.to_record_batch()
+            centres = batch.column("Boxes3D:centers").to_pylist()
+            counts += [(round(t_ns / 1e9, 3), len(c)) for t_ns, c in zip(_times_ns(batch), centres)]
+    assert sorted(counts) == [(0.1, 2), (0.2, 0)]
+
+
+def test_joint_samples_are_plotted_but_do_not_move_the_robot(tmp_path, smoke):
+    path = tmp_path / "joints.rrd"
+    with Recorder(path, smoke, seed=0) as recorder:
+        for k in range(48):
+            recorder.joint_state(k * DT_S, _q(k * DT_S), np.zeros(4), np.zeros(4), np.zeros(4))
+    summary = summarize_recording(path)
+    assert summary["entities"][joint_series_path("j1", "position")] == 48
+    assert "world/scara/joints/j1" not in summary["entities"]
 
 
 def test_camera_frame_is_stored_as_jpeg_from_an_array_or_from_bytes(tmp_path, smoke):
