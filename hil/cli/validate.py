@@ -2,11 +2,21 @@
 
 from __future__ import annotations
 
+from rich.cells import cell_len
+from rich.console import Console
 from rich.table import Table
+from rich.text import Text
 
 from hil.cli.common import EXIT_NEGATIVE, EXIT_OK, add_json_option, console, round_deg, round_mm, write_json
 from hil.config import load_scenario
 from hil.planning.feasibility import CellCheck, FeasibilityReport, check_scenario
+
+
+_COLUMNS = (
+    "#", "layer", "x mm", "y mm", "z mm", "tool °", "elbow", "θ1 °", "θ2 °", "θ3 °", "margin °", "violations"
+)
+_TABLE_TITLE = "Pallet cells (tool pose at place)"
+_LEFT_COLUMNS = ("elbow", "violations")
 
 
 def register(subparsers) -> None:
@@ -54,17 +64,87 @@ def report_json(name: str, report: FeasibilityReport) -> dict:
     }
 
 
+def _row_texts(row: dict) -> list[str]:
+    """One cell's row of the table, as printed."""
+    joints = row["joints_deg"] or [None] * 3
+    values = [row["index"], row["layer"], row["x_mm"], row["y_mm"], row["z_mm"], row["tool_deg"], row["elbow"]]
+    values += [*joints, row["margin_deg"]]
+    texts = ["-" if v is None else (f"{v:.1f}" if isinstance(v, float) else str(v)) for v in values]
+    return [*texts, "; ".join(row["violations"]) or "ok"]
+
+
 def _table(rows: list[dict]) -> Table:
-    table = Table(title="Pallet cells (tool pose at place)")
-    for column in ("#", "layer", "x mm", "y mm", "z mm", "tool °", "elbow", "θ1 °", "θ2 °", "θ3 °", "margin °", "violations"):
-        table.add_column(column, justify="right" if column not in ("elbow", "violations") else "left")
+    table = Table(title=_TABLE_TITLE)
+    for column in _COLUMNS:
+        table.add_column(column, justify="left" if column in _LEFT_COLUMNS else "right")
     for row in rows:
-        joints = row["joints_deg"] or [None] * 3
-        cells = [row["index"], row["layer"], row["x_mm"], row["y_mm"], row["z_mm"], row["tool_deg"], row["elbow"], *joints, row["margin_deg"]]
-        text = ["-" if v is None else (f"{v:.1f}" if isinstance(v, float) else str(v)) for v in cells]
-        style = "red" if row["violations"] else None
-        table.add_row(*text, "; ".join(row["violations"]) or "ok", style=style)
+        table.add_row(*_row_texts(row), style="red" if row["violations"] else None)
     return table
+
+
+def _drawn_table(rows: list[dict], console: Console) -> Text | None:
+    """The table exactly as rich draws it on this console, built directly (rich's Table takes
+    seconds for 1000 rows); None for a layout only rich knows (a table too wide to fit by
+    wrapping the violations column alone)."""
+    texts = [_row_texts(row) for row in rows]
+    widths = _column_widths(texts, console.width)
+    if widths is None:
+        return None
+    table_width = sum(widths) + 3 * len(widths) + 1
+    left = (table_width - cell_len(_TABLE_TITLE)) // 2
+    drawn = Text(" " * left)
+    drawn.append(_TABLE_TITLE, style="table.title")
+    drawn.append(" " * (table_width - left - cell_len(_TABLE_TITLE)) + "\n")
+    drawn.append("┏" + "┳".join("━" * (w + 2) for w in widths) + "┓\n")
+    _append_row(drawn, list(_COLUMNS), widths, "┃", "table.header", console)
+    drawn.append("┡" + "╇".join("━" * (w + 2) for w in widths) + "┩\n")
+    for row, cells in zip(rows, texts):
+        _append_row(drawn, cells, widths, "│", "red" if row["violations"] else None, console)
+    drawn.append("└" + "┴".join("─" * (w + 2) for w in widths) + "┘")
+    return drawn
+
+
+def _column_widths(texts: list[list[str]], console_width: int) -> list[int] | None:
+    """Column content widths as rich sizes them: each column's widest text, the violations column
+    narrowed to fit the console when rich would narrow only that one; None otherwise."""
+    widths = [max([cell_len(c)] + [cell_len(t[i]) for t in texts]) for i, c in enumerate(_COLUMNS)]
+    excess = sum(widths) + 3 * len(widths) + 1 - console_width
+    if excess > 0:
+        widths[-1] -= excess
+        # Rich narrows the widest wrappable column down to the next widest before touching others.
+        if widths[-1] < max(widths[:-1]) or widths[-1] < cell_len(_COLUMNS[-1]):
+            return None
+    if cell_len(_TABLE_TITLE) > sum(widths) + 3 * len(widths) + 1:
+        return None
+    return widths
+
+
+def _append_row(
+    drawn: Text, cells: list[str], widths: list[int], bar: str, style: str | None, console: Console
+) -> None:
+    """One table row: each cell padded by one space and justified like its column; a violations
+    text wider than its column is wrapped by rich's own word wrap, the other cells left blank below."""
+    last = [cells[-1]]
+    if cell_len(cells[-1]) > widths[-1]:
+        wrapped = Text(cells[-1]).wrap(console, widths[-1], justify="left", overflow="ellipsis")
+        last = [line.plain for line in wrapped]
+    for k, violations in enumerate(last):
+        line = (cells[:-1] if k == 0 else [""] * (len(cells) - 1)) + [violations]
+        for cell, column, w in zip(line, _COLUMNS, widths):
+            fill = " " * (w - cell_len(cell))
+            drawn.append(bar)
+            drawn.append(f" {cell}{fill} " if column in _LEFT_COLUMNS else f" {fill}{cell} ", style=style)
+        drawn.append(bar + "\n")
+
+
+def _suggestion_line(suggestion: dict | None, note: str, cells_fail: bool) -> str:
+    """The pallet shift to make, or why there is none."""
+    if suggestion:
+        return f"suggestion: move the pallet by dx = {suggestion['dx_mm']:+.1f} mm, dy = {suggestion['dy_mm']:+.1f} mm"
+    if not cells_fail:
+        return "every cell is feasible; a pallet shift does not change the shared poses above"
+    line = "no pallet translation within 400 mm makes every cell feasible"
+    return f"{line}: {note}" if note else line
 
 
 def run(args) -> int:
@@ -72,7 +152,7 @@ def run(args) -> int:
     scenario = load_scenario(args.scenario)
     report = check_scenario(scenario)
     data = report_json(scenario.name, report)
-    console.print(_table(data["cells"]))
+    console.print(_drawn_table(data["cells"], console) or _table(data["cells"]))
     for problem in report.global_violations:
         console.print(f"[red]{problem}[/red]")
     failing = [c["index"] for c in data["cells"] if c["violations"]]
@@ -80,10 +160,6 @@ def run(args) -> int:
         console.print(f"[green]feasible[/green]: all {len(data['cells'])} cells reachable with the required margin")
     else:
         console.print(f"[red]infeasible[/red]: cells {', '.join(map(str, failing)) or 'none'} fail")
-        if data["suggestion"]:
-            s = data["suggestion"]
-            console.print(f"suggestion: move the pallet by dx = {s['dx_mm']:+.1f} mm, dy = {s['dy_mm']:+.1f} mm")
-        else:
-            console.print("no pallet translation within 400 mm makes every cell feasible")
+        console.print(_suggestion_line(data["suggestion"], report.suggestion_note, bool(failing)))
     write_json(args.json, data)
     return EXIT_OK if report.feasible else EXIT_NEGATIVE
