@@ -1,16 +1,10 @@
 """tools/bench_plc.py: the link figures with the watchdog armed throughout, and the stress mode's tally."""
 
-import importlib.util
-from pathlib import Path
-
-BENCH = Path(__file__).resolve().parent.parent / "tools" / "bench_plc.py"
+from toolbox import load_tool
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("bench_plc", BENCH)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    return bench
+    return load_tool("bench_plc")
 
 
 def test_link_figures_outlast_the_watchdog_because_the_heartbeat_keeps_going(capsys):

@@ -2,11 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -17,18 +12,14 @@ from hil.config import load_scenario
 from hil.kinematics import JOINT_NAMES
 from hil.planning.poses import nominal_pick_xy_m
 from hil.recording import _times_ns
+from toolbox import rrd_verify
 
 # The scene is drawn at 30 Hz of simulated time; a gap longer than this is a frozen scene.
 MAX_SCENE_GAP_S = 0.1
-RERUN_CLI = Path(sys.executable).with_name("rerun")
-
-
-def _verify(path: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([str(RERUN_CLI), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120)
 
 
 def _assert_verified(path: Path) -> None:
-    result = _verify(path)
+    result = rrd_verify(path)
     assert result.returncode == 0, result.stdout + result.stderr
 
 
@@ -80,31 +71,11 @@ def test_rerun_verifies_the_recording_of_a_failed_run(hil, tmp_path):
     _assert_verified(tmp_path / "failed.rrd")
 
 
-def test_rerun_verifies_the_recording_of_an_interrupted_run(tmp_path):
-    rrd = tmp_path / "interrupted.rrd"
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    process = subprocess.Popen([sys.executable, "-m", "hil", "run", "default", "--save", str(rrd)],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
-    try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and (not rrd.exists() or rrd.stat().st_size < 200_000):
-            time.sleep(0.2)
-        assert process.poll() is None, "the run ended before it could be interrupted"
-        process.send_signal(signal.SIGINT)
-        process.wait(timeout=60)
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
-    assert process.returncode == 130
-    _assert_verified(rrd)
-
-
 def test_rerun_verify_refuses_a_torn_file(tmp_path, smoke_recording):
     # The checks above mean something: a file cut short is refused.
     data = smoke_recording[1].read_bytes()
     (tmp_path / "torn.rrd").write_bytes(data[: len(data) // 2])
-    assert _verify(tmp_path / "torn.rrd").returncode != 0
+    assert rrd_verify(tmp_path / "torn.rrd").returncode != 0
 
 
 # ---------------------------------------------------------------- the whole run in the scene

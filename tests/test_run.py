@@ -11,6 +11,7 @@ import pytest
 
 from hil.paths import bundled_scenario
 from hil.recording import joint_series_path, summarize_recording
+from toolbox import rrd_verify
 
 VISION_MEAN_MM, VISION_MAX_MM = 0.25, 1.0
 PAPER_CYCLE_S = 2.8
@@ -180,6 +181,8 @@ def test_interrupted_run_leaves_a_complete_recording(tmp_path):
     summary = summarize_recording(rrd)
     assert summary["complete"]
     assert "interrupted" in summary["events"][-1]["text"]
+    verified = rrd_verify(rrd)
+    assert verified.returncode == 0, verified.stdout + verified.stderr
 
 
 @pytest.mark.slow

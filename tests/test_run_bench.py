@@ -1,16 +1,10 @@
 """The run benchmark runs a scenario end to end and prints the real-time factor and the breakdown."""
 
-import importlib.util
-from pathlib import Path
-
-BENCH = Path(__file__).resolve().parent.parent / "tools" / "bench_run.py"
+from toolbox import load_tool
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("bench_run", BENCH)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    return bench
+    return load_tool("bench_run")
 
 
 def test_bench_run_prints_wall_time_real_time_factor_size_and_every_part(capsys, tmp_path):

@@ -2,7 +2,6 @@
 checks equal the per-cell ones, the shift search's necessary conditions hold, the drawn table
 equals rich's, and the benchmark runs. Speed itself is measured by tools/bench_validate.py."""
 
-import importlib.util
 import io
 from pathlib import Path
 
@@ -18,7 +17,8 @@ from hil.planning.feasibility import check_cell, check_cells, check_scenario
 from hil.planning.pallet import pallet_cells
 from hil.planning.reach import PlaceReach, reach_annulus, shrunk_limits
 
-BENCH = Path(__file__).resolve().parent.parent / "tools" / "bench_validate.py"
+from toolbox import load_tool
+
 MARGIN_RAD = np.radians(5.0)
 
 
@@ -144,10 +144,7 @@ def test_drawn_table_leaves_a_too_narrow_console_to_rich():
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("bench_validate", BENCH)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    return bench
+    return load_tool("bench_validate")
 
 
 def test_bench_validate_prints_each_case_with_its_ratio_to_the_default(capsys):
