@@ -93,3 +93,38 @@ def test_no_plc_listening_ends_in_a_connect_fault_with_the_report_and_the_record
     data, _ = _run_refused(hil, tmp_path, url)
     assert [fault["kind"] for fault in data["faults"]] == ["plc_connect"]
     assert "cannot open" in data["faults"][0]["detail"]
+
+
+def test_ctrl_c_mid_run_stops_the_axes_and_leaves_a_complete_recording(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from hil.plc.registers import AxisState
+    from hil.stress import EmulatorProcess
+
+    rrd = tmp_path / "interrupted.rrd"
+    with EmulatorProcess("tcp") as plc:
+        run = subprocess.Popen([sys.executable, "-m", "hil", "run", "smoke", "--backend", "plc", "--plc", plc.url,
+                                "--save", str(rrd)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                               env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        try:
+            with PlcClient(plc.url) as client:
+                deadline = time.monotonic() + 90
+                while not client.read_status().moving and time.monotonic() < deadline:
+                    time.sleep(0.05)  # wait for the arm to move (after the dry run and the link's start)
+                run.send_signal(signal.SIGINT)
+                assert run.wait(timeout=60) == 130
+                deadline = time.monotonic() + 5
+                while (status := client.read_status()).moving and time.monotonic() < deadline:
+                    time.sleep(0.05)
+        finally:
+            if run.poll() is None:
+                run.kill()
+                run.wait()
+    assert AxisState.STANDSTILL in status.axis_states and not status.moving
+    assert status.fault == Fault.NONE  # a clean stop and goodbye: the watchdog was disarmed, not tripped
+    summary = summarize_recording(rrd)
+    assert summary["complete"] and "interrupted" in summary["events"][-1]["text"]
