@@ -3,6 +3,10 @@
 A scenario is a TOML file in human units (mm, deg, s), with the unit in every key. Loading
 resolves `extends` (a base scenario, deep-merged), validates every key, and returns a frozen
 `Scenario`. Every problem becomes a one-line `ConfigError` naming the file and the dotted key.
+
+Validation is strict: no string becomes a number or a bool, no bool a number, no float an int
+(an int is accepted where a float is wanted, as TOML writes `150` for 150.0); every float is
+finite; every number has a physical range.
 """
 
 from __future__ import annotations
@@ -11,20 +15,35 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, field_validator, model_validator
 
 from hil.errors import ConfigError
 from hil.paths import bundled_scenario
 
+# TOML arrays arrive as lists and paths as strings: these fields accept them, their items stay strict.
+Lax = Strict(False)
+
+# Bounds shared by many keys: the cell fits in a 10 m cube around the robot, a run lasts at most an hour.
+MAX_POSITION_MM = 5000.0
+MAX_LENGTH_MM = 10000.0
+MAX_TIME_S = 3600.0
+# rows x cols x layers: bounded so the pallet's cell list stays small.
+MAX_PALLET_CELLS = 1000
+
 PositiveFloat = Annotated[float, Field(gt=0)]
 NonNegativeFloat = Annotated[float, Field(ge=0)]
-Vec3 = tuple[float, float, float]
+PositionMm = Annotated[float, Field(ge=-MAX_POSITION_MM, le=MAX_POSITION_MM)]
+HeightMm = Annotated[float, Field(gt=0, le=MAX_POSITION_MM)]
+LengthMm = Annotated[float, Field(gt=0, le=MAX_LENGTH_MM)]
+TimeS = Annotated[float, Field(ge=0, le=MAX_TIME_S)]
+JointDeg = Annotated[float, Field(ge=-360.0, le=360.0)]
+FilePath = Annotated[Path, Lax]
 
 
 class Section(BaseModel):
-    """Base of every scenario section: frozen, no unknown keys, no silent coercion of strings."""
+    """Base of every scenario section: frozen, no unknown keys, strict types, finite floats."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 # ---------------------------------------------------------------- robot and motors
@@ -33,9 +52,9 @@ class Section(BaseModel):
 class RobotConfig(Section):
     """The arm: its URDF (kinematics and limits are read from it) and where it rests."""
 
-    urdf: Path = Field(description="URDF path, relative to the scenario file")
-    home_z_mm: float = 250.0
-    home_joints_deg: Vec3 = (-60.0, 90.0, 0.0)
+    urdf: FilePath = Field(description="URDF path, relative to the scenario file")
+    home_z_mm: PositionMm = 250.0
+    home_joints_deg: Annotated[tuple[JointDeg, JointDeg, JointDeg], Lax] = (-60.0, 90.0, 0.0)
     min_margin_deg: NonNegativeFloat = Field(5.0, le=45.0)
     elbow: Literal["auto", "left", "right"] = "auto"
 
@@ -46,8 +65,12 @@ class AxisMotor(Section):
     max_speed_deg_s: PositiveFloat = Field(360.0, le=20000.0)
     gear_ratio: PositiveFloat = Field(1.0, le=200.0, description="motor turns per joint turn")
     screw_lead_mm: PositiveFloat | None = Field(None, le=200.0, description="Z travel per motor turn")
-    rotor_inertia_kg_m2: NonNegativeFloat = 4.8e-5
+    rotor_inertia_kg_m2: NonNegativeFloat = Field(4.8e-5, le=0.1)
     efficiency: float = Field(1.0, gt=0.0, le=1.0, description="transmission efficiency (screw, belt or gear)")
+
+
+MotorSpeedDegS = Annotated[float, Field(ge=0, le=100000.0)]
+MotorTorqueNm = Annotated[float, Field(gt=0, le=100.0)]
 
 
 def _default_pullout_curve() -> tuple[tuple[float, float], ...]:
@@ -61,10 +84,10 @@ class MotorsConfig(Section):
     """Stepper drive shared facts and the four axes (z, j1, j2, j3)."""
 
     steps_per_rev: int = Field(6400, ge=200, le=1_000_000)
-    holding_torque_n_m: PositiveFloat = 2.0
+    holding_torque_n_m: PositiveFloat = Field(2.0, le=100.0)
     torque_safety_factor: float = Field(1.5, ge=1.0, le=10.0, description="needed torque x this <= pull-out torque")
-    pullout_curve: tuple[tuple[NonNegativeFloat, PositiveFloat], ...] = Field(
-        default_factory=_default_pullout_curve,
+    pullout_curve: Annotated[tuple[Annotated[tuple[MotorSpeedDegS, MotorTorqueNm], Lax], ...], Lax] = Field(
+        default_factory=_default_pullout_curve, max_length=100,
         description="[[motor_speed_deg_s, torque_n_m], ...] ascending in speed",
     )
     z: AxisMotor = AxisMotor(max_speed_deg_s=2880.0, screw_lead_mm=20.0, efficiency=0.9)
@@ -106,9 +129,9 @@ class MotorsConfig(Section):
 class FeederConfig(Section):
     """When and how boxes are put on the belt."""
 
-    first_at_s: NonNegativeFloat = 0.0
-    interval_s: PositiveFloat = 2.5
-    spawn_distance_mm: PositiveFloat = Field(400.0, description="upstream of the pick point")
+    first_at_s: TimeS = 0.0
+    interval_s: PositiveFloat = Field(2.5, le=MAX_TIME_S)
+    spawn_distance_mm: LengthMm = Field(400.0, description="upstream of the pick point")
     lateral_jitter_mm: NonNegativeFloat = Field(3.0, le=50.0)
     yaw_jitter_deg: NonNegativeFloat = Field(5.0, le=90.0)
     colours: Literal["cycle", "random"] = "cycle"
@@ -119,12 +142,12 @@ class ConveyorConfig(Section):
     """A belt running in -X towards an end stop; the box at the stop is centred on the pick point."""
 
     speed_mm_s: PositiveFloat = Field(150.0, le=2000.0)
-    length_mm: PositiveFloat = 800.0
-    width_mm: PositiveFloat = 160.0
-    top_z_mm: PositiveFloat = 100.0
-    pick_x_mm: float = 450.0
-    pick_y_mm: float = 200.0
-    friction: PositiveFloat = 0.8
+    length_mm: LengthMm = 800.0
+    width_mm: LengthMm = 160.0
+    top_z_mm: HeightMm = 100.0
+    pick_x_mm: PositionMm = 450.0
+    pick_y_mm: PositionMm = 200.0
+    friction: PositiveFloat = Field(0.8, le=2.0)
     feeder: FeederConfig = FeederConfig()
 
 
@@ -132,7 +155,7 @@ class Colour(Section):
     """A named box colour (rendered RGB, 0-255)."""
 
     name: str = Field(min_length=1)
-    rgb: tuple[int, int, int]
+    rgb: Annotated[tuple[int, int, int], Lax]
 
     @field_validator("rgb")
     @classmethod
@@ -150,34 +173,44 @@ def _default_colours() -> tuple[Colour, ...]:
     )
 
 
+BoxSideMm = Annotated[float, Field(gt=0, le=1000.0)]
+
+
 class BoxesConfig(Section):
     """The boxes: size (x along the belt, y across, z up), mass, friction, colours and count."""
 
     count: int = Field(27, ge=1, le=1000)
-    size_mm: tuple[PositiveFloat, PositiveFloat, PositiveFloat] = (50.0, 60.0, 10.0)
+    size_mm: Annotated[tuple[BoxSideMm, BoxSideMm, BoxSideMm], Lax] = (50.0, 60.0, 10.0)
     mass_kg: PositiveFloat = Field(0.05, le=50.0)
     friction: PositiveFloat = Field(0.6, le=2.0)
     size_tolerance_mm: NonNegativeFloat = Field(0.0, le=5.0)
-    colours: tuple[Colour, ...] = Field(default_factory=_default_colours, min_length=1)
+    colours: Annotated[tuple[Colour, ...], Lax] = Field(default_factory=_default_colours, min_length=1, max_length=100)
 
 
 class PatternConfig(Section):
     """Pallet cells: `rows` along Y, `cols` along X, `layers` stacked, pitch between cell centres."""
 
-    rows: int = Field(3, ge=1, le=20)
+    rows: int = Field(3, ge=1, le=20, description=f"rows x cols x layers <= {MAX_PALLET_CELLS}")
     cols: int = Field(3, ge=1, le=20)
     layers: int = Field(3, ge=1, le=20)
-    pitch_x_mm: PositiveFloat = 51.0
-    pitch_y_mm: PositiveFloat = 61.0
+    pitch_x_mm: PositiveFloat = Field(51.0, le=1000.0)
+    pitch_y_mm: PositiveFloat = Field(61.0, le=1000.0)
+
+    @model_validator(mode="after")
+    def _bounded_cells(self):
+        cells = self.rows * self.cols * self.layers
+        if cells > MAX_PALLET_CELLS:
+            raise ValueError(f"rows x cols x layers = {cells} exceeds {MAX_PALLET_CELLS} cells")
+        return self
 
 
 class PalletConfig(Section):
     """Pallet pose and pattern. `tool_yaw_deg` fixes the tool yaw at place; omit it to leave it free."""
 
-    centre_x_mm: float = 500.0
-    centre_y_mm: float = -140.0
-    top_z_mm: PositiveFloat = 100.0
-    size_mm: tuple[PositiveFloat, PositiveFloat] = (160.0, 190.0)
+    centre_x_mm: PositionMm = 500.0
+    centre_y_mm: PositionMm = -140.0
+    top_z_mm: HeightMm = 100.0
+    size_mm: Annotated[tuple[LengthMm, LengthMm], Lax] = (160.0, 190.0)
     yaw_deg: float = Field(0.0, ge=-180.0, le=180.0)
     box_yaw_deg: float = Field(0.0, ge=-180.0, le=180.0)
     tool_yaw_deg: float | None = Field(None, ge=-180.0, le=180.0)
@@ -200,7 +233,7 @@ class DistortionConfig(Section):
 class CameraConfig(Section):
     """Fixed overhead camera looking straight down; image u to the right, v down."""
 
-    position_mm: Vec3 = (450.0, 200.0, 700.0)
+    position_mm: Annotated[tuple[PositionMm, PositionMm, PositionMm], Lax] = (450.0, 200.0, 700.0)
     yaw_deg: float = Field(0.0, ge=-180.0, le=180.0)
     fov_deg: PositiveFloat = Field(25.0, le=120.0, description="vertical field of view")
     width_px: int = Field(640, ge=64, le=4096)
@@ -214,8 +247,8 @@ class CameraConfig(Section):
 class HsvBounds(Section):
     """Inclusive HSV bounds in OpenCV units: H 0-179, S and V 0-255."""
 
-    low: tuple[int, int, int]
-    high: tuple[int, int, int]
+    low: Annotated[tuple[int, int, int], Lax]
+    high: Annotated[tuple[int, int, int], Lax]
 
     @model_validator(mode="after")
     def _ranges(self):
@@ -248,7 +281,7 @@ class CalibrationConfig(Section):
     boxes_per_frame: int = Field(6, ge=1, le=50, description="test boxes rendered together in one image")
     goal_mean_mm: PositiveFloat = Field(0.25, le=100.0, description="accuracy goal: mean |error| in X and in Y")
     goal_max_mm: PositiveFloat = Field(1.0, le=100.0, description="accuracy goal: max |error| in X and in Y")
-    file: Path | None = Field(None, description="saved coefficients JSON, relative to the scenario")
+    file: FilePath | None = Field(None, description="saved coefficients JSON, relative to the scenario")
 
     @model_validator(mode="after")
     def _circles_apart(self):
@@ -264,33 +297,35 @@ class VisionConfig(Section):
     colours: dict[str, HsvBounds] = Field(default_factory=_default_hsv)
     open_kernel_px: int = Field(3, ge=1, le=51)
     close_kernel_px: int = Field(5, ge=1, le=51)
-    min_area_px: PositiveFloat = 400.0
+    min_area_px: PositiveFloat = Field(400.0, le=4096.0 * 4096.0)
     calibration: CalibrationConfig = CalibrationConfig()
 
 
 # ---------------------------------------------------------------- motion, suction, physics
 
 
+# Accelerations and jerks in the file's units (mm or deg per s² and s³): far above any stepper's reach.
+MAX_ACCEL = 1.0e6
+MAX_JERK = 1.0e9
+JointAccel = Annotated[float, Field(gt=0, le=MAX_ACCEL)]
+JointJerk = Annotated[float, Field(gt=0, le=MAX_JERK)]
+
+
 class MotionConfig(Section):
     """Joint-space limits beyond the motors' speed, heights, dwells and blending."""
 
-    z_max_accel_mm_s2: PositiveFloat = Field(6000.0, description="Z acceleration limit (checked by the torque check)")
-    z_max_jerk_mm_s3: PositiveFloat = Field(300000.0, description="Z jerk limit")
-    joint_max_accel_deg_s2: Vec3 = Field((320.0, 640.0, 3000.0), description="j1, j2, j3 acceleration limits")
-    joint_max_jerk_deg_s3: Vec3 = Field((6400.0, 12800.0, 60000.0), description="j1, j2, j3 jerk limits")
-    approach_height_mm: PositiveFloat = Field(25.0, description="above the grasp/place height")
-    clearance_margin_mm: NonNegativeFloat = Field(5.0, description="above the stack top or the belt boxes")
+    z_max_accel_mm_s2: PositiveFloat = Field(6000.0, le=MAX_ACCEL, description="Z acceleration limit (checked by the torque check)")
+    z_max_jerk_mm_s3: PositiveFloat = Field(300000.0, le=MAX_JERK, description="Z jerk limit")
+    joint_max_accel_deg_s2: Annotated[tuple[JointAccel, JointAccel, JointAccel], Lax] = Field(
+        (320.0, 640.0, 3000.0), description="j1, j2, j3 acceleration limits")
+    joint_max_jerk_deg_s3: Annotated[tuple[JointJerk, JointJerk, JointJerk], Lax] = Field(
+        (6400.0, 12800.0, 60000.0), description="j1, j2, j3 jerk limits")
+    approach_height_mm: PositiveFloat = Field(25.0, le=1000.0, description="above the grasp/place height")
+    clearance_margin_mm: NonNegativeFloat = Field(5.0, le=1000.0, description="above the stack top or the belt boxes")
     blend: bool = Field(True, description="overlap vertical and horizontal motion above the clearance height")
     grasp_dwell_s: NonNegativeFloat = Field(0.10, le=10.0, description="standstill at the pick while the vacuum builds")
     release_dwell_s: NonNegativeFloat = Field(0.10, le=10.0, description="standstill at the place while the box lets go")
-    control_dt_s: PositiveFloat = Field(1.0 / 240.0, le=0.1)
-
-    @field_validator("joint_max_accel_deg_s2", "joint_max_jerk_deg_s3")
-    @classmethod
-    def _positive(cls, values):
-        if any(v <= 0 for v in values):
-            raise ValueError("every value must be greater than 0")
-        return values
+    control_dt_s: float = Field(1.0 / 240.0, ge=1.0e-4, le=0.1)
 
 
 class SuctionConfig(Section):
@@ -301,15 +336,15 @@ class SuctionConfig(Section):
     friction: PositiveFloat = Field(0.5, le=2.0, description="cup rubber on box")
     safety_factor: PositiveFloat = Field(1.0, le=10.0)
     break_steps: int = Field(3, ge=1, le=1000)
-    seal_distance_mm: PositiveFloat = 2.0
-    seal_tilt_deg: PositiveFloat = 5.0
-    release_time_s: NonNegativeFloat = 0.05
+    seal_distance_mm: PositiveFloat = Field(2.0, le=50.0)
+    seal_tilt_deg: PositiveFloat = Field(5.0, le=90.0)
+    release_time_s: NonNegativeFloat = Field(0.05, le=10.0)
 
 
 class PhysicsConfig(Section):
     """Physics engine settings."""
 
-    dt_s: PositiveFloat = Field(1.0 / 240.0, le=0.05)
+    dt_s: float = Field(1.0 / 240.0, ge=1.0e-4, le=0.05)
     solver_iterations: int = Field(50, ge=1, le=1000)
     gravity_m_s2: float = Field(-9.81, ge=-100.0, le=0.0)
     drive_position_gain: float = Field(1.0, gt=0.0, le=1.0, description="joint drive positionGain (1 = reach the target in one step)")
@@ -322,11 +357,11 @@ class PhysicsConfig(Section):
 class StackConfig(Section):
     """Stack verdict tolerances and the placement jitter used by `hil stack`."""
 
-    position_tol_mm: PositiveFloat = 2.0
-    yaw_tol_deg: PositiveFloat = 2.0
-    tilt_tol_deg: PositiveFloat = 1.0
-    drift_tol_mm: PositiveFloat = 0.1
-    settle_s: PositiveFloat = 5.0
+    position_tol_mm: PositiveFloat = Field(2.0, le=1000.0)
+    yaw_tol_deg: PositiveFloat = Field(2.0, le=180.0)
+    tilt_tol_deg: PositiveFloat = Field(1.0, le=90.0)
+    drift_tol_mm: PositiveFloat = Field(0.1, le=1000.0)
+    settle_s: PositiveFloat = Field(5.0, le=MAX_TIME_S)
     drop_height_mm: NonNegativeFloat = Field(3.0, le=50.0)
     placement_jitter_mm: NonNegativeFloat = Field(0.3, le=20.0)
     placement_yaw_jitter_deg: NonNegativeFloat = Field(0.3, le=20.0)
@@ -369,9 +404,9 @@ class FaultConfig(Section):
     """
 
     kind: FaultKind
-    box: int | None = Field(None, ge=1, description="trigger: box number in feed order")
-    at_s: NonNegativeFloat | None = Field(None, description="trigger: simulated time")
-    duration_s: PositiveFloat | None = Field(None, le=3600.0, description="how long the fault lasts")
+    box: int | None = Field(None, ge=1, le=1000, description="trigger: box number in feed order, at most boxes.count")
+    at_s: TimeS | None = Field(None, description="trigger: simulated time")
+    duration_s: PositiveFloat | None = Field(None, le=MAX_TIME_S, description="how long the fault lasts")
     magnitude: float | None = Field(None, description="size in the kind's unit (FAULT_MAGNITUDES)")
 
     @model_validator(mode="after")
@@ -425,7 +460,7 @@ class Scenario(Section):
 
     name: str = Field(min_length=1)
     description: str = ""
-    seed: int = Field(0, ge=0)
+    seed: int = Field(0, ge=0, le=2**63 - 1)
     robot: RobotConfig
     motors: MotorsConfig = MotorsConfig()
     conveyor: ConveyorConfig = ConveyorConfig()
@@ -437,9 +472,9 @@ class Scenario(Section):
     suction: SuctionConfig = SuctionConfig()
     physics: PhysicsConfig = PhysicsConfig()
     stack: StackConfig = StackConfig()
-    faults: tuple[FaultConfig, ...] = ()
+    faults: Annotated[tuple[FaultConfig, ...], Lax] = Field((), max_length=100)
     backend: BackendConfig = BackendConfig()
-    source: Path | None = Field(None, exclude=True)
+    source: FilePath | None = Field(None, exclude=True)
 
     @model_validator(mode="after")
     def _boxes_fit_pallet(self):
@@ -544,12 +579,21 @@ def _validate(data: dict[str, Any], path: Path) -> Scenario:
         scenario = Scenario.model_validate({**data, "source": path})
     except ValidationError as exc:
         raise ConfigError(f"{path}: {_describe(exc)}") from None
+    _check_fault_boxes(scenario, path)
     if not scenario.robot.urdf.is_file():
         raise ConfigError(f"{path}: robot.urdf: file not found: {scenario.robot.urdf}")
     calibration_file = scenario.vision.calibration.file
     if calibration_file is not None and not calibration_file.is_file():
         raise ConfigError(f"{path}: vision.calibration.file: file not found: {calibration_file}")
     return scenario
+
+
+def _check_fault_boxes(scenario: Scenario, path: Path) -> None:
+    """A fault triggered at a box the run never feeds would silently never fire."""
+    count = scenario.boxes.count
+    for index, fault in enumerate(scenario.faults):
+        if fault.box is not None and fault.box > count:
+            raise ConfigError(f"{path}: faults.{index}.box: {fault.box} is beyond boxes.count = {count}")
 
 
 # Keys a scenario file must not carry, with what to do instead: a file alone must never open real hardware.
@@ -566,6 +610,8 @@ def _describe(exc: ValidationError) -> str:
         message = _COMMAND_LINE_ONLY.get(loc, "unknown key")
     elif error["type"] == "missing":
         message = "missing required key"
+    elif error["type"] == "path_type":
+        message = "should be a path string"
     got = error.get("input")
     shown = "" if error["type"] in ("missing", "extra_forbidden") or isinstance(got, dict) else f" (got {got!r})"
     more = len(errors) - 1

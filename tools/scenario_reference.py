@@ -10,9 +10,10 @@ import re
 import sys
 from pathlib import Path
 from types import UnionType
-from typing import Literal, Union, get_args, get_origin
+from typing import Annotated, Literal, Union, get_args, get_origin
 
 from pydantic import BaseModel
+from pydantic.fields import FieldInfo
 from pydantic_core import PydanticUndefined
 
 from hil.config import Scenario
@@ -40,15 +41,46 @@ def _model_of(annotation) -> type[BaseModel] | None:
     return None
 
 
-def _range(field) -> str:
+def _bounds(metadata) -> list[str]:
+    """`> 0`, `≤ 5000.0`, `length ≥ 1` ... for the constraints in pydantic field metadata."""
     parts = []
-    for meta in field.metadata:
+    for meta in metadata:
         for attr, symbol in (("gt", ">"), ("ge", "≥"), ("lt", "<"), ("le", "≤")):
             value = getattr(meta, attr, None)
             if value is not None:
                 parts.append(f"{symbol} {value}")
         if getattr(meta, "min_length", None):
             parts.append(f"length ≥ {meta.min_length}")
+        if getattr(meta, "max_length", None):
+            parts.append(f"length ≤ {meta.max_length}")
+    return parts
+
+
+def _annotated_bounds(annotation) -> str:
+    """The bounds an `Annotated[...]` type carries, and those of its tuple items."""
+    if get_origin(annotation) is not Annotated:
+        return _item_bounds(annotation)
+    base, *metadata = get_args(annotation)
+    flat = [m for meta in metadata for m in (meta.metadata if isinstance(meta, FieldInfo) else [meta])]
+    return ", ".join(filter(None, [", ".join(_bounds(flat)), _item_bounds(base)]))
+
+
+def _item_bounds(annotation) -> str:
+    """`each ≥ 0` for a tuple of like items, `[…; …]` for a tuple of different ones."""
+    if get_origin(annotation) is not tuple:
+        return ""
+    parts = [_annotated_bounds(a) for a in get_args(annotation) if a is not Ellipsis]
+    if not any(parts):
+        return ""
+    return f"each {parts[0]}" if len(set(parts)) == 1 else "[" + "; ".join(parts) + "]"
+
+
+def _range(field) -> str:
+    parts = _bounds(field.metadata)
+    if get_origin(field.annotation) in (Union, UnionType):
+        parts += [b for a in get_args(field.annotation) if (b := _annotated_bounds(a))]
+    elif item_bounds := _item_bounds(field.annotation):
+        parts.append(item_bounds)
     literal = [a for a in get_args(field.annotation) if isinstance(a, str)]
     if get_origin(field.annotation) is Literal:
         parts.append(" \\| ".join(f'"{a}"' for a in literal))

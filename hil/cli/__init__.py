@@ -21,8 +21,8 @@ class _Parser(argparse.ArgumentParser):
     """argparse that reports usage errors as one line with exit code 2 (its default code too)."""
 
     def error(self, message):
-        self.print_usage(sys.stderr)
-        fail(f"{self.prog}: {message}")
+        # No usage block: one line naming the argument, and `--help` has the rest.
+        fail(f"{self.prog}: {message}; see {self.prog} --help")
 
 
 def build_parser() -> argparse.ArgumentParser:

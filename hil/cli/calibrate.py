@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, get_args
 import numpy as np
 from rich.table import Table
 
-from hil.cli.common import EXIT_NEGATIVE, EXIT_OK, add_json_option, console, fail, write_json
+from hil.cli.common import EXIT_NEGATIVE, EXIT_OK, add_json_option, console, fail, output_file, write_json
 from hil.config import CalibrationConfig, load_scenario
 from hil.units import m_to_mm
 
@@ -40,7 +40,7 @@ def register(subparsers) -> None:
     )
     parser.add_argument("--points", type=Path, metavar="CSV", help="measured pairs, header u_px,v_px,x_mm,y_mm")
     parser.add_argument("--model", choices=MODELS, help="model to report and save (default: vision.calibration.model)")
-    parser.add_argument("--save", type=Path, metavar="PATH", help="write the fitted coefficients JSON here")
+    parser.add_argument("--save", type=output_file, metavar="PATH", help="write the fitted coefficients JSON here")
     add_json_option(parser)
     parser.set_defaults(handler=run)
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hil.cli.common import EXIT_NEGATIVE, EXIT_OK, add_json_option, write_json
+from hil.cli.common import EXIT_NEGATIVE, EXIT_OK, add_json_option, finite_float, write_json
 from hil.cli.kinematics_args import add_urdf_option, geometry_from_args, print_solution, solution_json
 from hil.kinematics import IkSolution, forward, margin_array, violations
 from hil.units import deg_to_rad, mm_to_m
@@ -18,8 +18,8 @@ def register(subparsers) -> None:
         description="Tool point and yaw for joint angles in degrees. Exit 1 when a joint is outside its limit.",
     )
     for name in ("t1_deg", "t2_deg", "t3_deg"):
-        parser.add_argument(name, type=float, metavar=name.upper())
-    parser.add_argument("--z-mm", type=float, default=None, help="tool height, checked against the Z stroke")
+        parser.add_argument(name, type=finite_float, metavar=name.upper())
+    parser.add_argument("--z-mm", type=finite_float, default=None, help="tool height, checked against the Z stroke")
     add_urdf_option(parser)
     add_json_option(parser)
     parser.set_defaults(handler=run)

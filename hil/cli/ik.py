@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from hil.cli.common import EXIT_NEGATIVE, EXIT_OK, add_json_option, console, write_json
+from hil.cli.common import EXIT_NEGATIVE, EXIT_OK, add_json_option, console, finite_float, write_json
 from hil.cli.kinematics_args import add_urdf_option, geometry_from_args, print_solution, solution_json
 from hil.errors import UnreachableError
 from hil.kinematics import solve
@@ -18,9 +18,9 @@ def register(subparsers) -> None:
         "the tool yaw (and elbow) with the largest joint-limit margin is chosen. Exit 1 when the answer breaks "
         "a joint limit or the point is out of reach.",
     )
-    parser.add_argument("x_mm", type=float, metavar="X_MM")
-    parser.add_argument("y_mm", type=float, metavar="Y_MM")
-    parser.add_argument("--tool-deg", type=float, default=None, help="tool yaw (default: chosen for margin)")
+    parser.add_argument("x_mm", type=finite_float, metavar="X_MM")
+    parser.add_argument("y_mm", type=finite_float, metavar="Y_MM")
+    parser.add_argument("--tool-deg", type=finite_float, default=None, help="tool yaw (default: chosen for margin)")
     parser.add_argument("--elbow", choices=("left", "right"), default=None, help="left: θ2 > 0, right: θ2 < 0")
     add_urdf_option(parser)
     add_json_option(parser)

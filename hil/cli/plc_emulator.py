@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 import time
 
-from hil.cli.common import EXIT_OK, add_json_option, console, write_json
+from hil.cli.common import EXIT_OK, add_json_option, console, finite_float, write_json
 from hil.errors import ConfigError
 from hil.plc.client import PlcUrl
 from hil.plc.emulator import PlcEmulator
@@ -35,10 +35,10 @@ def register(subparsers) -> None:
     parser.add_argument("--bytesize", type=int, choices=(7, 8), help="serial data bits (default 8)")
     parser.add_argument("--stopbits", type=int, choices=(1, 2), help="serial stop bits (default 1)")
     parser.add_argument("--station", type=int, default=1, help="serial station number (default 1; TCP answers any)")
-    parser.add_argument("--scan-ms", type=float, default=1.0, help="PLC scan time for the heartbeat word (default 1)")
-    parser.add_argument("--vacuum-delay-ms", type=float, default=50.0,
+    parser.add_argument("--scan-ms", type=finite_float, default=1.0, help="PLC scan time for the heartbeat word (default 1)")
+    parser.add_argument("--vacuum-delay-ms", type=finite_float, default=50.0,
                         help="vacuum switch response after the valve switches (default 50)")
-    parser.add_argument("--duration-s", type=float, default=None, help="stop after this many seconds")
+    parser.add_argument("--duration-s", type=finite_float, default=None, help="stop after this many seconds")
     add_json_option(parser)
     parser.set_defaults(handler=run)
 

@@ -10,7 +10,7 @@ from pathlib import Path
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from hil.cli.common import EXIT_NEGATIVE, EXIT_OK, add_json_option, console, fail, write_json
+from hil.cli.common import EXIT_NEGATIVE, EXIT_OK, add_json_option, console, fail, output_file, write_json
 from hil.config import Scenario, load_scenario
 from hil.paths import default_scenario
 from hil.planning.feasibility import check_scenario
@@ -35,7 +35,7 @@ def register(subparsers) -> None:
     parser.add_argument("--boxes", type=int, default=None, metavar="N", help="place only the first N boxes")
     parser.add_argument("--no-blend", action="store_true", help="stop at every approach point")
     record = parser.add_mutually_exclusive_group()
-    record.add_argument("--save", type=Path, default=None, metavar="PATH", help="recording path (default runs/TIME_NAME.rrd)")
+    record.add_argument("--save", type=output_file, default=None, metavar="PATH", help="recording path (default runs/TIME_NAME.rrd)")
     record.add_argument("--no-record", action="store_true", help="write no recording")
     parser.add_argument("--gui", action="store_true", help="show the pybullet window")
     parser.add_argument("--view", action="store_true", help="open the recording in the rerun viewer afterwards")

@@ -8,7 +8,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 from rich.table import Table
 
-from hil.cli.common import EXIT_NEGATIVE, EXIT_OK, add_json_option, console, round_deg, round_mm, write_json
+from hil.cli.common import (
+    EXIT_NEGATIVE, EXIT_OK, add_json_option, console, finite_float, round_deg, round_mm, write_json,
+)
 from hil.config import load_scenario
 from hil.errors import ConfigError
 from hil.planning.pallet import pallet_cells
@@ -30,7 +32,7 @@ def register(subparsers) -> None:
     )
     parser.add_argument("scenario", help="scenario TOML file or bundled name (default, smoke, paper)")
     parser.add_argument(
-        "--settle-s", type=float, metavar="S", help="settle window in seconds (default: the scenario's stack.settle_s)"
+        "--settle-s", type=finite_float, metavar="S", help="settle window in seconds (default: the scenario's stack.settle_s)"
     )
     add_json_option(parser)
     parser.set_defaults(handler=run)

@@ -8,7 +8,9 @@ from pathlib import Path
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from hil.cli.common import EXIT_NEGATIVE, EXIT_OK, add_json_option, console, fail, write_json
+from hil.cli.common import (
+    EXIT_NEGATIVE, EXIT_OK, add_json_option, console, fail, finite_float, output_dir, output_file, write_json,
+)
 from hil.config import load_scenario
 from hil.sweep import (
     ENGINES,
@@ -43,11 +45,11 @@ def register(subparsers) -> None:
     parser.add_argument("--seed", type=int, default=None, metavar="S", help="sweep seed (default: the scenario seed)")
     parser.add_argument("--vary", action="extend", nargs="+", default=None, metavar="KEY=LOW:HIGH",
                         help="vary these dotted keys uniformly in [LOW, HIGH] (file units) instead of the defaults")
-    parser.add_argument("--min-success-rate", type=float, default=1.0, metavar="FRACTION",
+    parser.add_argument("--min-success-rate", type=finite_float, default=1.0, metavar="FRACTION",
                         help="exit 0 only at or above this success rate (default 1.0)")
-    parser.add_argument("--save-failures", type=Path, default=None, metavar="DIR",
+    parser.add_argument("--save-failures", type=output_dir, default=None, metavar="DIR",
                         help="write one scenario per failed run here; `hil run FILE` reproduces it")
-    parser.add_argument("--png", type=Path, default=None, metavar="PATH",
+    parser.add_argument("--png", type=output_file, default=None, metavar="PATH",
                         help="write placement-error and cycle-time histograms")
     add_json_option(parser)
     parser.set_defaults(handler=run)

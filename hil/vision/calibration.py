@@ -180,22 +180,14 @@ def box_pose_in_world(
 def read_pairs_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """Measured pairs from a CSV with header `u_px,v_px,x_mm,y_mm`: pixels (N x 2) and world mm (N x 2).
 
-    Any problem (missing file or column, non-numeric cell, too few or degenerate pairs) raises
-    ConfigError with the file, line and column.
+    Any problem (missing file, a missing, extra or repeated column, a row with too few or too many
+    cells, a non-numeric or non-finite cell, too few or degenerate pairs) raises ConfigError with
+    the file, line and column.
     """
-    try:
-        with open(path, newline="", encoding="utf-8-sig") as handle:
-            reader = csv.DictReader(handle, skipinitialspace=True)
-            header = reader.fieldnames or []
-            rows = list(reader)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: file not found") from None
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise ConfigError(f"{path}: cannot read CSV ({exc})") from None
-    missing = [c for c in CSV_COLUMNS if c not in header]
-    if missing:
-        raise ConfigError(f"{path}: missing column {', '.join(missing)} (header must be {','.join(CSV_COLUMNS)})")
-    values = np.array([[_number(path, line, row, c) for c in CSV_COLUMNS] for line, row in enumerate(rows, start=2)])
+    header, rows = _read_csv(path)
+    _check_header(path, header)
+    columns = [header.index(c) for c in CSV_COLUMNS]
+    values = np.array([_row_values(path, line, cells, header, columns) for line, cells in rows], dtype=float)
     pixels, world = values.reshape(-1, 4)[:, :2], values.reshape(-1, 4)[:, 2:]
     try:
         check_pairs(pixels, world)
@@ -204,11 +196,44 @@ def read_pairs_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return pixels, world
 
 
-def _number(path: Path, line: int, row: dict, column: str) -> float:
-    text = row.get(column)
+def _read_csv(path: Path) -> tuple[list[str], list[tuple[int, list[str]]]]:
+    """The header and the non-blank rows with their line numbers."""
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as handle:
+            reader = csv.reader(handle, skipinitialspace=True)
+            lines = [(reader.line_num, cells) for cells in reader if cells]
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise ConfigError(f"{path}: cannot read CSV ({exc})") from None
+    if not lines:
+        return [], []
+    return lines[0][1], lines[1:]
+
+
+def _check_header(path: Path, header: list[str]) -> None:
+    expected = f"header must be {','.join(CSV_COLUMNS)}"
+    missing = [c for c in CSV_COLUMNS if c not in header]
+    if missing:
+        raise ConfigError(f"{path}: missing column {', '.join(missing)} ({expected})")
+    extra = [c for c in header if c not in CSV_COLUMNS]
+    if extra:
+        raise ConfigError(f"{path}: line 1: unknown column {', '.join(map(repr, extra))} ({expected})")
+    repeated = sorted({c for c in header if header.count(c) > 1})
+    if repeated:
+        raise ConfigError(f"{path}: line 1: column {', '.join(repeated)} given twice ({expected})")
+
+
+def _row_values(path: Path, line: int, cells: list[str], header: list[str], columns: list[int]) -> list[float]:
+    if len(cells) != len(header):
+        raise ConfigError(f"{path}: line {line}: {len(cells)} values, expected {len(header)} ({','.join(header)})")
+    return [_number(path, line, cells[index], column) for index, column in zip(columns, CSV_COLUMNS)]
+
+
+def _number(path: Path, line: int, text: str, column: str) -> float:
     try:
         value = float(text)
-    except (TypeError, ValueError):
+    except ValueError:
         raise ConfigError(f"{path}: line {line}: {column}: not a number ({text!r})") from None
     if not math.isfinite(value):
         raise ConfigError(f"{path}: line {line}: {column}: not a finite number ({text!r})")
