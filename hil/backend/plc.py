@@ -252,7 +252,8 @@ class PlcBackend:
             return None  # the counters still belong to the phase before, or already to the next one
         t_s = min(t_s, phase.duration_s)
         measured = self.scale.joints(report.status.positions)
-        planned = _nearest_in_window(phase, t_s, report.status.read_uncertainty_s, measured)
+        uncertainty_s = report.status.read_uncertainty_s + progress.start_uncertainty_s
+        planned = _nearest_in_window(phase, t_s, uncertainty_s, measured)
         if self.on_pulses is not None:  # on the twin's timeline, at the reading's time
             twin_s = report.status.read_at_s - self._t0_s + self._twin_t0_s
             self.on_pulses(twin_s, self.scale.counts(planned), report.status.positions)
@@ -435,8 +436,9 @@ class PlcBackend:
 def _nearest_in_window(phase: PhaseProfile, t_s: float, uncertainty_s: float, measured: np.ndarray) -> np.ndarray:
     """Per axis, the planned position nearest to the reading within its time uncertainty.
 
-    The PLC took the reading somewhere in `t_s` ± `uncertainty_s` (half the round trip: a reply
-    held up at either end widens it), so only what no time in that window explains is an error."""
+    The reading was taken somewhere in `t_s` ± `uncertainty_s` of phase time: half the reading's
+    round trip plus half the START's (a request held up at either end widens both), so only what
+    no time in that window explains is an error."""
     times = np.clip(t_s + uncertainty_s * np.linspace(-1.0, 1.0, WINDOW_SAMPLES), 0.0, phase.duration_s)
     planned = phase.at_time(times)[0]  # (WINDOW_SAMPLES, 4)
     nearest = np.argmin(np.abs(planned - measured), axis=0)

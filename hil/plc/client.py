@@ -302,8 +302,9 @@ class PlcClient:
         self.max_heartbeat_gap_s = 0.0
         #: Longest time between two heartbeats while a keepalive period is set; None: no keepalive.
         self.keepalive_s: float | None = None
-        #: When (monotonic, mid-request) the last command's words reached the PLC.
+        #: When (monotonic, mid-request) the last command's words reached the PLC, ± half the request.
         self.command_at_s: float | None = None
+        self.command_uncertainty_s = 0.0
         if self.url.serial:
             self._modbus = ModbusSerialClient(
                 self.url.host, framer=FramerType(self.url.scheme), baudrate=self.url.baud,
@@ -432,7 +433,8 @@ class PlcClient:
         words = [int(command), arg, count, flags, *int32_to_words(positions), self._seq]
         sent_s = time.monotonic()
         self.write_words(COMMAND_FIRST, words, kind=command.name.lower())
-        self.command_at_s = (sent_s + time.monotonic()) / 2.0
+        written_s = time.monotonic()
+        self.command_at_s, self.command_uncertainty_s = (sent_s + written_s) / 2.0, (written_s - sent_s) / 2.0
         deadline = time.monotonic() + self._ack_timeout_s
         while True:
             status = self.read_status()

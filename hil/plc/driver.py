@@ -136,6 +136,9 @@ class PhaseProgress:
     started_s: float | None
     done: bool
     stopped: bool = False
+    #: The start is known to within ± this (half the START request's round trip, or half a segment
+    #: when only a poll saw it running).
+    start_uncertainty_s: float = 0.0
 
 
 @dataclass(eq=False)
@@ -149,6 +152,7 @@ class _Phase:
     armed: bool
     start_counts: np.ndarray
     started_s: float | None = None
+    start_uncertainty_s: float = 0.0
     first_chunk: "_Chunk | None" = None  # the chunk holding its first segments
     last_chunk: "_Chunk | None" = None  # the chunk holding its final segments
 
@@ -168,6 +172,7 @@ class _Chunk:
     bank: int | None = None
     seq: int | None = None
     started_s: float | None = None
+    start_uncertainty_s: float = 0.0
 
     @property
     def armed(self) -> bool:
@@ -202,6 +207,7 @@ class PlcAxisDriver:
         self._pending: deque[_Chunk] = deque()  # not yet started, in order
         self._in_flight: list[_Chunk] = []  # running or queued on the PLC
         self._chain_end_s: float | None = None  # when the last started chunk ends (None: unknown)
+        self._chain_uncertainty_s = 0.0
         self._next_bank = 0
         self._status: PlcStatus | None = None
         self.stop_requested = False
@@ -455,11 +461,13 @@ class PlcAxisDriver:
         chunk.seq = ack.ack_seq
         self._in_flight.append(chunk)
         if ack.running_seq == ack.ack_seq:
-            chunk.started_s = self.client.command_at_s  # started on the scan that took the command
-        else:
+            # Started on the scan that took the command.
+            chunk.started_s, chunk.start_uncertainty_s = self.client.command_at_s, self.client.command_uncertainty_s
+        elif queued_behind and self._chain_end_s is not None:
             # Queued: the PLC starts it on the boundary where the chunk ahead of it ends.
-            chunk.started_s = self._chain_end_s if queued_behind else None
+            chunk.started_s, chunk.start_uncertainty_s = self._chain_end_s, self._chain_uncertainty_s
         self._chain_end_s = None if chunk.started_s is None else chunk.started_s + chunk.table.duration_s
+        self._chain_uncertainty_s = chunk.start_uncertainty_s
         self._date_pieces(chunk)
 
     def _date_pieces(self, chunk: _Chunk) -> None:
@@ -469,7 +477,9 @@ class PlcAxisDriver:
         for phase, first, _ in chunk.pieces:
             if phase.first_chunk is chunk and phase.started_s is None:
                 phase.started_s = chunk.started_s + first * phase.segment_s
-                self._progress[phase.ticket] = PhaseProgress(phase.started_s, False)
+                phase.start_uncertainty_s = chunk.start_uncertainty_s
+                self._progress[phase.ticket] = PhaseProgress(phase.started_s, False,
+                                                             start_uncertainty_s=phase.start_uncertainty_s)
 
     def _note_progress(self, status: PlcStatus) -> None:
         for chunk in self._in_flight:
@@ -477,12 +487,14 @@ class PlcAxisDriver:
                 # Seen running with its start unknown: it began `segment_index` segments ago plus
                 # part of one; half a segment is the best estimate of that part.
                 chunk.started_s = status.read_at_s - (status.segment_index + 0.5) * self.segment_ms / 1000.0
+                chunk.start_uncertainty_s = status.read_uncertainty_s + 0.5 * self.segment_ms / 1000.0
                 self._date_pieces(chunk)
         while self._phases and self._over(self._phases[0], status):
             phase = self._phases.popleft()
             if phase.started_s is None:  # it ran to its end between two polls, unseen
                 phase.started_s = status.read_at_s - phase.duration_s
-            self._progress[phase.ticket] = PhaseProgress(phase.started_s, True)
+            self._progress[phase.ticket] = PhaseProgress(phase.started_s, True,
+                                                         start_uncertainty_s=phase.start_uncertainty_s)
             self._trim_progress()
 
     def _over(self, phase: _Phase, status: PlcStatus) -> bool:
