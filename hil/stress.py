@@ -3,10 +3,8 @@
 `cpu_burners(n)` starts `n` processes that spin at normal priority (a busy PC: compilers, a
 browser, a second run); `stalled_cell(seconds)` makes every image processing and box planning
 call of the cell spin for `seconds` first, in pure Python on the cell's thread (holding the
-interpreter lock as CPU-bound Python code does); `EmulatorProcess` runs the PLC emulator in a
-process of its own, as a real PLC is, so what it measures (the heartbeat gaps it saw) is the
-PLC's view, not its share of the PC process. Used by the PLC stress tests and
-`tools/bench_plc.py --stress`.
+interpreter lock as CPU-bound Python code does). Used with `hil.plc.emulator.EmulatorProcess`
+by the PLC stress tests and `tools/bench_plc.py --stress`.
 """
 
 from __future__ import annotations
@@ -59,62 +57,13 @@ def stalled_cell(seconds: float) -> Iterator[None]:
         spin(seconds)
         return plan_box(*args, **kwargs)
 
-    cell.detect, cell.MotionPlanner.plan_box = slow_detect, slow_plan_box
+    # Patching the method on the class is the point: every planner the cell makes is slowed.
+    cell.detect, cell.MotionPlanner.plan_box = slow_detect, slow_plan_box  # type: ignore[method-assign]
     try:
         yield
     finally:
-        cell.detect, cell.MotionPlanner.plan_box = detect, plan_box
+        cell.detect, cell.MotionPlanner.plan_box = detect, plan_box  # type: ignore[method-assign]
 
 
-# The emulator on its own process, as a real PLC is: its timing then owes nothing to the PC
-# process's interpreter lock. It prints the client URL, serves until its stdin closes, then prints
-# what it saw as one JSON line.
-_EMULATOR = """
-import json, sys
-from hil.plc.emulator import EmulatorThread
-from hil.plc.pty import PtyPair
-
-def serve(emulator, url):
-    print(url, flush=True)
-    sys.stdin.read()
-    seen = emulator.call(lambda m, now: {"max_heartbeat_gap_s": m.max_heartbeat_gap_s, "fault": m.fault.name})
-    print(json.dumps(seen), flush=True)
-
-if sys.argv[1] == "tcp":
-    with EmulatorThread.tcp() as emulator:
-        serve(emulator, emulator.url)
-else:
-    with PtyPair() as pty, EmulatorThread.serial(pty.b_path) as emulator:
-        serve(emulator, emulator.url.replace(pty.b_path, pty.a_path))
-"""
-
-
-class EmulatorProcess:
-    """A PLC emulator in a child process (`tcp` or `rtu` through a pty pair of its own); a context manager.
-
-    `url` is the client's address; `seen` (after the block) holds the emulator's longest heartbeat gap
-    (`max_heartbeat_gap_s`) and its latched fault."""
-
-    def __init__(self, transport: str):
-        if transport not in ("tcp", "rtu"):
-            raise ValueError(f"transport must be tcp or rtu, got {transport!r}")
-        self.transport = transport
-        self.url = ""
-        self.seen: dict = {}
-        self._process: subprocess.Popen | None = None
-
-    def __enter__(self) -> "EmulatorProcess":
-        self._process = subprocess.Popen([sys.executable, "-c", _EMULATOR, self.transport],  # noqa: S603
-                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-        self.url = self._process.stdout.readline().strip()
-        if "://" not in self.url:
-            self._process.kill()
-            raise RuntimeError(f"the emulator process did not start (said {self.url!r})")
-        return self
-
-    def __exit__(self, *exc) -> None:
-        import json
-
-        out, _ = self._process.communicate(timeout=30)
-        lines = [line for line in out.splitlines() if line.startswith("{")]
-        self.seen = json.loads(lines[-1]) if lines else {}
+# Where the stress tests and the benchmark get their PLC: a process of its own, as a real PLC is.
+from hil.plc.emulator import EmulatorProcess  # noqa: E402,F401  (re-exported for the stress harness)

@@ -5,6 +5,12 @@ time, with no I/O. It is evaluated lazily: every request first advances the mach
 current time, processing segment boundaries, the watchdog and stop ramps in time order, so what a
 client reads is what a PLC scanning continuously would show.
 
+`PlcEmulator` serves a machine with pymodbus. `EmulatorThread` runs one on its own event-loop
+thread of this process; `EmulatorProcess` runs one in a process of its own (`python -m
+hil.plc.emulator tcp|rtu`), as a real PLC is: its timing then owes nothing to the interpreter lock
+of the process that runs the cell. Both take the plant's inputs and injected faults through the
+same methods (`set_input`, `drop_pulses`, `stop_serving`).
+
 `PlcEmulator` serves a machine with pymodbus. Like the real PLC it answers reads anywhere in the
 X, Y, M and D ranges (unused elements read 0; X only with FC02); unlike it, a write outside the
 mailbox's writable words gets ILLEGAL_ADDRESS, and a write into a segment bank that is running or
@@ -19,6 +25,9 @@ ends at its last segment that moves (the program also runs its trailing empty se
 from __future__ import annotations
 
 import asyncio
+import json
+import subprocess
+import sys
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -245,6 +254,7 @@ class MailboxMachine:
 
     def _finish_segment(self, t_s: float) -> None:
         run = self._run
+        assert run is not None  # `advance` finishes segments of a running table only
         last = run.counts[self._segment]
         self._position = self._position + last
         self._segment += 1
@@ -277,8 +287,10 @@ class MailboxMachine:
             self._settle()
             return
         ramp = ramp[: moving_rows[-1] + 1]
-        segment_ms = round(self._run.segment_s * 1000)
-        self._run = _Chunk(0, None, ramp, pulse_frequencies_hz(ramp, segment_ms), self._run.segment_s,
+        run = self._run
+        assert run is not None  # a ramp follows a running table
+        segment_ms = round(run.segment_s * 1000)
+        self._run = _Chunk(0, None, ramp, pulse_frequencies_hz(ramp, segment_ms), run.segment_s,
                            self._position.copy(), continues=False)
         self._segment = 0
         self._ramping = True
@@ -313,7 +325,7 @@ class MailboxMachine:
     def _command(self, now_s: float) -> None:
         seq = self._get("cmd_seq")
         self._last_cmd_seq = seq
-        handlers = {
+        handlers: dict[int, Callable[[float], CommandResult]] = {
             Command.START: self._start,
             Command.STOP: self._stop,
             Command.RESET: self._reset,
@@ -400,7 +412,7 @@ class MailboxMachine:
         self._set("plc_heartbeat", int((self.now_s - self._t0_s) / self.scan_s))
         self._set("fault", self._fault)
         self._set("done_seq", self._done_seq)
-        self._set("running_seq", self._run.seq if running else 0)
+        self._set("running_seq", self._run.seq if running and self._run is not None else 0)
         self._set("segment_index", self._segment if self._run is not None else 0)
         self._set("io", int(io))
         self._set("queued_seq", self._queue.seq if self._queue is not None else 0)
@@ -457,7 +469,8 @@ class PlcEmulator:
         # Unit id 0 in pymodbus's simulator answers every unit id, as a DVPEN01 gateway does.
         self._server = ModbusTcpServer(self._device(0), address=(host, port))
         await self._server.serve_forever(background=True)
-        return self._server.transport.sockets[0].getsockname()[:2]
+        # A listening pymodbus server keeps its asyncio.Server (which has sockets) as its transport.
+        return self._server.transport.sockets[0].getsockname()[:2]  # type: ignore[attr-defined]
 
     async def start_serial(self, port: str, *, framer: Literal["rtu", "ascii"] = "rtu", baudrate: int = 115200,
                            bytesize: int = 8, parity: str = "N", stopbits: int = 1) -> None:
@@ -477,38 +490,44 @@ class PlcEmulator:
     async def _action(self, function_code: int, start_address: int, address: int, count: int,
                       registers: list[int], set_values: list[int] | list[bool] | None) -> ExcCodes | None:
         now_s = self.now_s()
+        machine = self.machine
+        assert machine is not None  # made with the server's device, before any request
         if function_code in _BIT_FUNCTIONS:
             if set_values is not None:
                 return ExcCodes.ILLEGAL_ADDRESS
-            self.machine.advance(now_s)
+            machine.advance(now_s)
             self._fill_bits(start_address, address, count, registers)
             return None
         d = self._d_number(address)
         if set_values is not None:
             try:
-                self.machine.write_words(d, [int(v) for v in set_values], now_s)
+                machine.write_words(d, [int(v) for v in set_values], now_s)
             except WriteRefused as refused:
                 return refused.code
             return None
         offset = address - start_address
-        registers[offset : offset + count] = self.machine.read_words(d, count, now_s)
+        registers[offset : offset + count] = machine.read_words(d, count, now_s)
         return None
 
     @staticmethod
     def _d_number(address: int) -> int:
         # pymodbus has already refused addresses outside the D blocks.
-        return locate(address, bits=False)[1]
+        place = locate(address, bits=False)
+        assert place is not None
+        return place[1]
 
     def _fill_bits(self, start_address: int, address: int, count: int, registers: list[int]) -> None:
         # Bit blocks hold 16 bits per register. Every served area starts on a multiple of 16, so
         # the 16 bits of one register always belong to one area.
+        machine = self.machine
+        assert machine is not None  # see `_action`
         first = address // 16 - start_address
         for r in range(first, first + count):
             place = locate((start_address + r) * 16, bits=True)
             word = 0
             if place is not None and place[0] in BIT_COUNTS:
                 device, number = place
-                bits = self.machine.bits[device][number : number + 16]
+                bits = machine.bits[device][number : number + 16]
                 word = int(np.packbits(bits, bitorder="little").view("<u2")[0]) if len(bits) == 16 else 0
             registers[r] = word
 
@@ -525,20 +544,20 @@ class EmulatorThread:
         self._thread = threading.Thread(target=self._loop.run_forever, name="plc-emulator", daemon=True)
 
     @classmethod
-    def tcp(cls, host: str = "127.0.0.1", port: int = 0, **emulator_options) -> "EmulatorThread":
+    def tcp(cls, host: str = "127.0.0.1", port: int = 0, **emulator_options) -> EmulatorThread:
         """An emulator serving Modbus TCP (port 0: a free port); `url` is its `tcp://` address."""
         return cls(PlcEmulator(**emulator_options), lambda emu: emu.start_tcp(host, port),
                    lambda bound: f"tcp://{bound[0]}:{bound[1]}")
 
     @classmethod
     def serial(cls, port: str, *, framer: Literal["rtu", "ascii"] = "rtu", baudrate: int = 115200,
-               **emulator_options) -> "EmulatorThread":
+               **emulator_options) -> EmulatorThread:
         """An emulator serving Modbus RTU/ASCII 8N1 on `port`; `url` is the matching client URL."""
         emulator = PlcEmulator(**emulator_options)
         return cls(emulator, lambda emu: emu.start_serial(port, framer=framer, baudrate=baudrate),
                    lambda _: f"{framer}://{port}?baud={baudrate}&parity=N&bytesize=8&stopbits=1&station={emulator.station}")
 
-    def start(self) -> "EmulatorThread":
+    def start(self) -> EmulatorThread:
         """Start the loop thread and the server; returns self."""
         self._thread.start()
         bound = asyncio.run_coroutine_threadsafe(self._start(self.emulator), self._loop).result(timeout=10)
@@ -549,14 +568,29 @@ class EmulatorThread:
         """Run `fn(machine, now_s)` on the emulator's thread (after advancing it) and return its result."""
         async def run():
             now_s = self.emulator.now_s()
-            self.emulator.machine.advance(now_s)
-            return fn(self.emulator.machine, now_s)
+            machine = self.emulator.machine
+            assert machine is not None  # the server has started
+            machine.advance(now_s)
+            return fn(machine, now_s)
 
         return asyncio.run_coroutine_threadsafe(run(), self._loop).result(timeout=10)
 
     def stop_serving(self) -> None:
         """Close the server and its connections, keeping the machine (a cable pulled at the PLC)."""
         asyncio.run_coroutine_threadsafe(self.emulator.stop(), self._loop).result(timeout=10)
+
+    def set_input(self, name: Literal["vacuum_switch", "estop_ok"], value: bool | None) -> None:
+        """Drive an input of the emulated PLC (see `MailboxMachine.set_input`)."""
+        self.call(lambda machine, now: machine.set_input(name, value, now))
+
+    def drop_pulses(self, axis: int, count: int) -> None:
+        """Lose `count` pulses on `axis` (see `MailboxMachine.drop_pulses`)."""
+        self.call(lambda machine, now: machine.drop_pulses(axis, count))
+
+    def observed(self) -> dict:
+        """What the PLC saw: its longest heartbeat gap (s) and its latched fault."""
+        return self.call(lambda machine, now: {"max_heartbeat_gap_s": machine.max_heartbeat_gap_s,
+                                               "fault": machine.fault.name})
 
     def close(self) -> None:
         """Stop the server, the loop and the thread."""
@@ -566,8 +600,99 @@ class EmulatorThread:
             self._thread.join(timeout=10)
         self._loop.close()
 
-    def __enter__(self) -> "EmulatorThread":
+    def __enter__(self) -> EmulatorThread:
         return self.start()
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class EmulatorProcess:
+    """A PLC emulator in a process of its own (`tcp`, or `rtu` through a pty pair of its own); a context manager.
+
+    `url` is the client's address. Inputs and faults go to it as JSON lines on its standard input;
+    `seen` holds what it saw (longest heartbeat gap, latched fault), read when it is closed."""
+
+    def __init__(self, transport: Literal["tcp", "rtu"] = "tcp"):
+        if transport not in ("tcp", "rtu"):
+            raise ValueError(f"transport must be tcp or rtu, got {transport!r}")
+        self.transport = transport
+        self.url = ""
+        self.seen: dict = {}
+        self._process: subprocess.Popen | None = None
+        self._lock = threading.Lock()
+
+    def start(self) -> "EmulatorProcess":
+        """Start the process and wait for its URL; returns self."""
+        self._process = subprocess.Popen([sys.executable, "-m", "hil.plc.emulator", self.transport],  # noqa: S603
+                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        self.url = self._process.stdout.readline().strip()
+        if "://" not in self.url:
+            self._process.kill()
+            raise RuntimeError(f"the emulator process did not start (said {self.url!r})")
+        return self
+
+    def _ask(self, op: str, **args):
+        with self._lock:
+            self._process.stdin.write(json.dumps({"op": op, **args}) + "\n")
+            self._process.stdin.flush()
+            return json.loads(self._process.stdout.readline())
+
+    def set_input(self, name: Literal["vacuum_switch", "estop_ok"], value: bool | None) -> None:
+        """Drive an input of the emulated PLC."""
+        self._ask("set_input", name=name, value=value)
+
+    def drop_pulses(self, axis: int, count: int) -> None:
+        """Lose `count` pulses on `axis`."""
+        self._ask("drop_pulses", axis=axis, count=count)
+
+    def stop_serving(self) -> None:
+        """Close the server and its connections, keeping the machine (a cable pulled at the PLC)."""
+        self._ask("stop_serving")
+
+    def observed(self) -> dict:
+        """What the PLC saw so far: its longest heartbeat gap (s) and its latched fault."""
+        return self._ask("observed")
+
+    def close(self) -> None:
+        """Read what it saw, then end the process; safe twice."""
+        if self._process is None or self._process.poll() is not None:
+            return
+        try:
+            self.seen = self.observed()
+            self._process.stdin.close()
+            self._process.wait(timeout=10)
+        except (OSError, ValueError, subprocess.TimeoutExpired):
+            self._process.kill()
+            self._process.wait()
+
+    def __enter__(self) -> "EmulatorProcess":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _serve_commands(emulator: EmulatorThread, url: str) -> None:
+    """The emulator process: print the URL, then answer one JSON line per command until stdin closes."""
+    print(url, flush=True)
+    for line in sys.stdin:
+        command = json.loads(line)
+        op = command.pop("op")
+        answer = getattr(emulator, op)(**command) or {}  # set_input, drop_pulses, stop_serving, observed
+        print(json.dumps(answer), flush=True)
+
+
+def _main(transport: str) -> None:
+    from hil.plc.pty import PtyPair  # the pty null-modem: only this process needs it
+
+    if transport == "tcp":
+        with EmulatorThread.tcp() as emulator:
+            _serve_commands(emulator, emulator.url)
+    else:
+        with PtyPair() as pty, EmulatorThread.serial(pty.b_path) as emulator:
+            _serve_commands(emulator, emulator.url.replace(pty.b_path, pty.a_path))
+
+
+if __name__ == "__main__":
+    _main(sys.argv[1])
