@@ -19,7 +19,7 @@ opens a window at its trigger and closes it `duration_s` later (or never):
 
 `at_s = t` starts a fault at simulated time t instead. The PLC kinds need the embedded emulator
 (`backend.kind = "plc"` without `plc_url`).
-"""
+"""  # noqa: E501 - a Markdown table row cannot wrap
 
 from __future__ import annotations
 
@@ -69,7 +69,7 @@ class FaultInjector:
             world.add_step_hook(self.update)
 
     @classmethod
-    def attach(cls, scenario: Scenario, backend, rig: CameraRig) -> "FaultInjector":
+    def attach(cls, scenario: Scenario, backend, rig: CameraRig) -> FaultInjector:
         """An injector on a backend's plant (its world and, for the PLC backend, its embedded emulator)."""
         return cls(scenario, backend.world, rig, emulator=getattr(backend, "emulator", None))
 
@@ -86,24 +86,27 @@ class FaultInjector:
             raise ConfigError(f"{where}.kind: {config.kind} needs the feeder")
 
     def _plan_feed(self, config: FaultConfig) -> None:
-        feeder = self.world.feeder
+        feeder, box = self.world.feeder, config.box
+        assert feeder is not None and box is not None  # checked by `_check` and FaultConfig's validator
         if config.kind == "missing_box":
-            feeder.drop(config.box)
+            feeder.drop(box)
         elif config.kind == "box_rotated":
-            feeder.alter(config.box, extra_yaw_rad=float(deg_to_rad(config.size)))
+            feeder.alter(box, extra_yaw_rad=float(deg_to_rad(config.size)))
         else:
-            feeder.alter(config.box, extra_offset_y_m=float(mm_to_m(config.size)))
+            feeder.alter(box, extra_offset_y_m=float(mm_to_m(config.size)))
 
     def _trigger(self, config: FaultConfig) -> Callable[[], bool]:
-        if config.at_s is not None:
-            return lambda: self.world.time_s >= config.at_s - 1e-9
+        at_s, box = config.at_s, config.box  # the config is frozen: binding them now changes nothing
+        if at_s is not None:
+            return lambda: self.world.time_s >= at_s - 1e-9
+        assert box is not None  # FaultConfig's validator: exactly one of box and at_s
         if config.kind == "suction_leak":
-            return lambda: self._carried_m(config.box) >= float(mm_to_m(config.size))
+            return lambda: self._carried_m(box) >= float(mm_to_m(config.size))
         if config.kind in PLC_FAULTS:
-            return lambda: self._carried_m(config.box) >= PLC_FAULT_TRAVEL_M
+            return lambda: self._carried_m(box) >= PLC_FAULT_TRAVEL_M
         if config.kind == "conveyor_jam":
-            return lambda: any(b.number >= config.box for b in self.world.boxes)
-        return lambda: self._at_stop(config.box)
+            return lambda: any(b.number >= box for b in self.world.boxes)
+        return lambda: self._at_stop(box)
 
     def _effect(self, config: FaultConfig) -> Callable[[bool], None]:
         world, rig, size = self.world, self.rig, config.size
@@ -140,7 +143,7 @@ class FaultInjector:
     def _drop_pulses(self, count: int) -> Callable[[bool], None]:
         def drop(on: bool) -> None:
             if on:
-                self.emulator.call(lambda machine, now_s: machine.drop_pulses(_J1_AXIS, count))
+                self.emulator.drop_pulses(_J1_AXIS, count)
         return drop
 
     # ------------------------------------------------------------ every step

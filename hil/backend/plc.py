@@ -13,12 +13,14 @@ joints follow the readings on the twin's own clock (interpolated along the plan 
 steps between two readings), and its vacuum valve follows the PLC's valve output, so the
 physics verdict and the recording are the same as in simulation, paced by the wall clock.
 
-Without a URL the backend starts the emulator in-process on a free loopback port (the embedded
-default); there the emulator's vacuum switch input is fed from the twin's cup, closing the loop.
+Without a URL the backend starts the emulator in a process of its own on a free loopback port (the
+embedded default); there the emulator's vacuum switch input is fed from the twin's cup, closing
+the loop.
 """
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -28,12 +30,12 @@ import numpy as np
 from hil.backend.base import BackendError, JointState, PhaseResult, SampleHook, TrackingSample
 from hil.config import Scenario
 from hil.errors import PlanningError
-from hil.planning.profiles import PhaseProfile
 from hil.kinematics import load_geometry
+from hil.planning.profiles import PhaseProfile
 from hil.plc import link as ops
 from hil.plc.client import PlcCommError, PlcError, PlcNotHome, PlcStatus, Traffic, checked_plc_url
 from hil.plc.driver import PHASE_GRACE_S, START_TOLERANCE_COUNTS, LinkTiming
-from hil.plc.emulator import EmulatorThread
+from hil.plc.emulator import EmulatorProcess
 from hil.plc.link import LinkReport, LinkSettings, PlcLink
 from hil.plc.pulses import PulseScale, count_limits, segment_times_s
 from hil.plc.registers import AXIS_NAMES, AxisState
@@ -54,7 +56,7 @@ class PlcBackend:
     real_time = True
 
     def __init__(self, link: PlcLink, twin: World, *, segment_ms: int, timing: LinkTiming | None = None,
-                 emulator: EmulatorThread | None = None, clock: Callable[[], float] = time.monotonic):
+                 emulator: EmulatorProcess | None = None, clock: Callable[[], float] = time.monotonic):
         self.link = link
         self.scale = link.settings.scale
         self.segment_ms = segment_ms
@@ -94,16 +96,20 @@ class PlcBackend:
     @classmethod
     def connect(cls, scenario: Scenario, rng: np.random.Generator, *, url: str | None = None,
                 allow_hardware: bool = False, gui: bool = False, feeder: bool = True, reset_fault: bool = False,
-                on_traffic: Callable[[Traffic], None] | None = None) -> "PlcBackend":
+                on_traffic: Callable[[Traffic], None] | None = None) -> PlcBackend:
         """Open the PLC at `url` (or an embedded emulator), arm it, and declare the twin's home if needed.
 
         Before anything moves, a PLC whose axes are referenced away from home is refused
-        (`PlcNotHome`), and so is one with a fault latched (`PlcFault`) unless `reset_fault`. `on_traffic` sees every Modbus request (kind, latency) for the recording; it is
-        called on the link's thread."""
-        emulator = EmulatorThread.tcp().start() if url is None else None
+        (`PlcNotHome`), and so is one with a fault latched (`PlcFault`) unless `reset_fault`.
+        `on_traffic` sees every Modbus request (kind, latency) for the recording; it is called on
+        the link's thread."""
+        emulator: EmulatorProcess | None = None
+        if url is None:
+            emulator = EmulatorProcess("tcp").start()
+            url = emulator.url
         link = twin = None
         try:
-            settings = _link_settings(scenario, url or emulator.url, allow_hardware, record_traffic=on_traffic is not None)
+            settings = _link_settings(scenario, url, allow_hardware, record_traffic=on_traffic is not None)
             link = PlcLink(settings, on_traffic=on_traffic).start()
             status, segment_ms, poll_s, timing = link.call(ops.open_plc, reset_fault)
             link.poll_s = poll_s
@@ -125,7 +131,7 @@ class PlcBackend:
     # ------------------------------------------------------------ the Backend protocol
 
     @property
-    def emulator(self) -> EmulatorThread | None:
+    def emulator(self) -> EmulatorProcess | None:
         """The embedded emulator, when the backend started one (no URL given)."""
         return self._emulator
 
@@ -142,8 +148,7 @@ class PlcBackend:
         figures["heartbeat_timeout_ms"] = self.link.settings.heartbeat_timeout_ms
         figures["max_heartbeat_gap_ms"] = round((latest.max_heartbeat_gap_s if latest else 0.0) * 1e3, 1)
         if self._emulator is not None:
-            gap_s = self._emulator.call(lambda machine, now: machine.max_heartbeat_gap_s)
-            figures["plc_max_heartbeat_gap_ms"] = round(gap_s * 1e3, 1)
+            figures["plc_max_heartbeat_gap_ms"] = round(self._emulator.observed()["max_heartbeat_gap_s"] * 1e3, 1)
         return figures
 
     def joint_state(self) -> JointState:
@@ -299,10 +304,8 @@ class PlcBackend:
         self._stop_requested = True
         self._ahead = []
         if not self._lost:
-            try:
+            with contextlib.suppress(BackendError):  # the link is gone: the PLC's watchdog stops the axes
                 self._call(ops.stop)
-            except BackendError:
-                pass  # the link is gone: the PLC's watchdog stops the axes
 
     def close(self) -> None:
         """Disarm the PLC's watchdog, close the link, the twin and an embedded emulator; safe twice."""
@@ -374,7 +377,7 @@ class PlcBackend:
                 self.world.suction.set_valve(report.status.valve)
         vacuum = self.world.suction.vacuum_switch
         if self._emulator is not None and vacuum != self._vacuum_fed:
-            self._emulator.call(lambda machine, now: machine.set_input("vacuum_switch", vacuum, now))
+            self._emulator.set_input("vacuum_switch", vacuum)
             self._vacuum_fed = vacuum
 
     def _step_twin(self, until_s: float, report: LinkReport | None) -> None:
