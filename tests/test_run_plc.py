@@ -1,12 +1,12 @@
 """`hil run --backend plc`: the smoke scenario through the PLC mailbox over Modbus TCP and RTU.
 
-The embedded emulator runs the mailbox in real time; the pybullet twin follows its pulse counters.
+The emulator (in a process of its own, as a PLC is) runs the mailbox in real time; the pybullet
+twin follows its pulse counters.
 """
 
 import pytest
 
-from hil.plc.emulator import EmulatorThread
-from hil.plc.pty import PtyPair
+from hil.plc.emulator import EmulatorProcess
 from hil.recording import summarize_recording
 
 
@@ -39,13 +39,13 @@ def test_smoke_over_tcp_to_the_embedded_emulator_matches_the_sim_verdict(hil, tm
     summary = summarize_recording(tmp_path / "plc.rrd")
     assert summary["entities"]["plots/plc/latency_ms/status"] > 100
     for axis in ("z", "j1", "j2", "j3"):
-        assert summary["entities"][f"plots/plc/pulses/{axis}/commanded"] == summary["entities"][f"plots/plc/pulses/{axis}/reported"] > 100
+        commanded = summary["entities"][f"plots/plc/pulses/{axis}/commanded"]
+        assert commanded == summary["entities"][f"plots/plc/pulses/{axis}/reported"] > 100
 
 
 def test_smoke_over_rtu_through_a_pty_pair_matches_the_sim_verdict(hil, sim_verdict):
-    with PtyPair() as pty, EmulatorThread.serial(pty.b_path) as emulator:
-        url = emulator.url.replace(pty.b_path, pty.a_path)
-        assert url.startswith("rtu://")
-        result = hil("run", "smoke", "--backend", "plc", "--plc", url, "--no-record", json=True)
+    with EmulatorProcess("rtu") as plc:  # the PLC and its end of the null-modem in a process of their own
+        assert plc.url.startswith("rtu:///dev/pts/")
+        result = hil("run", "smoke", "--backend", "plc", "--plc", plc.url, "--no-record", json=True)
     assert result.code == 0, result.out
     _same_verdict(result.data, sim_verdict)
