@@ -25,7 +25,7 @@ Faults it detects (report `faults[].kind`) and what it does (`recovery`):
 | plc_following_error | measured axis off the plan beyond the following limit (or the PLC's POSITION_MISMATCH); `following_error` on the simulator | stop |
 | plc_comm_loss | no reply from the PLC | stop (the PLC watchdog stops the axes) |
 | no_seal, vision_no_box, motion_fault, planning_error | as named | stop |
-"""
+"""  # noqa: E501 - a Markdown table row cannot wrap
 
 from __future__ import annotations
 
@@ -33,6 +33,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NoReturn
 
 import numpy as np
 
@@ -202,7 +203,8 @@ class CellRun:
         self._expect = 1  # feed number of the next box to arrive
         self._feed_clock_s = scenario.conveyor.feeder.first_at_s  # since when it is awaited
         feeder = scenario.conveyor.feeder
-        self._overdue_s = OVERDUE_PERIODS * max(feeder.interval_s, feeder.spawn_distance_mm / scenario.conveyor.speed_mm_s)
+        self._overdue_s = OVERDUE_PERIODS * max(feeder.interval_s,
+                                                feeder.spawn_distance_mm / scenario.conveyor.speed_mm_s)
         self._carrying = False
         self._stop_cause: tuple[str, str] | None = None  # (kind, detail) of a fault that stopped the arm
         self._box_lost = False
@@ -219,7 +221,8 @@ class CellRun:
         self._placements: list[Placement] = []
         self._release_times_s: list[float] = []
         self.report = RunReport(
-            scenario=scenario.name, seed=scenario.seed, backend=scenario.backend.kind, boxes_requested=scenario.boxes.count
+            scenario=scenario.name, seed=scenario.seed, backend=scenario.backend.kind,
+            boxes_requested=scenario.boxes.count,
         )
 
     # ------------------------------------------------------------ the run
@@ -247,7 +250,8 @@ class CellRun:
             sighting, self._next = self._next, None
             state, plan = self._handle_box(sighting, state, plan)
 
-    def _handle_box(self, sighting: Sighting, state: AxisState, plan: BoxPlan | None) -> tuple[AxisState, BoxPlan | None]:
+    def _handle_box(self, sighting: Sighting, state: AxisState,
+                    plan: BoxPlan | None) -> tuple[AxisState, BoxPlan | None]:
         """Pick, carry and place one box into the next free pallet cell (with `plan` when made ahead); a box
         lost on the way sends the arm home. Returns where the arm ends and the next box's plan, if made."""
         slot = len(self._placements) + 1
@@ -353,7 +357,9 @@ class CellRun:
         self._samples.append((t_s, sample.t_s, self.world.suction.valve_on, switch_made))
         if self._stop_cause is None and not self._box_lost:
             self._watch(sample, switch_made)
-        if self._next is None and self._phase.name in ("descend_place", "release", "lift_place") and self._may_render():
+        phase = self._phase
+        assert phase is not None  # samples come only from inside `_run_phase`
+        if self._next is None and phase.name in ("descend_place", "release", "lift_place") and self._may_render():
             self._try_sighting()
 
     def _may_render(self) -> bool:
@@ -367,12 +373,14 @@ class CellRun:
 
     def _watch(self, sample: TrackingSample, switch_made: bool) -> None:
         """Stop the arm when the carried box is lost or an axis does not follow the plan."""
+        phase = self._phase
+        assert phase is not None  # samples come only from inside `_run_phase`
         excess = np.abs(np.asarray(sample.q_measured) - np.asarray(sample.q_planned)) / self._following_limit
         self.report.following_ratio_max = max(self.report.following_ratio_max, float(excess.max()))
         if self._carrying and not switch_made:
             self._carrying = False
             self.backend.stop()
-            self._fault(self._box, "suction_leak", f"vacuum switch dropped during {self._phase.name}; box written "
+            self._fault(self._box, "suction_leak", f"vacuum switch dropped during {phase.name}; box written "
                         "off, arm sent home, the next box fills the same cell", recovery="re-home")
             self._box_lost = True
         elif excess.max() > 1.0:
@@ -380,7 +388,7 @@ class CellRun:
             unit = "mm" if axis == 0 else "mrad"
             error = abs(sample.q_measured[axis] - sample.q_planned[axis]) * 1e3
             self.backend.stop()
-            self._stop_cause = (self._following_kind, f"{self._phase.name}: {JOINT_NAMES[axis]} is {error:.1f} {unit} "
+            self._stop_cause = (self._following_kind, f"{phase.name}: {JOINT_NAMES[axis]} is {error:.1f} {unit} "
                                 f"off the plan (limit {self._following_limit[axis] * 1e3:.0f} {unit})")
 
     def _update_signals(self) -> None:
@@ -557,7 +565,7 @@ class CellRun:
         self.report.faults.append(fault)
         self.recorder.fault(fault.time_s, kind, f"{detail} [{recovery}]" if recovery else detail, box=box)
 
-    def _abort(self, box: int | None, kind: str, detail: str, *, stop: bool = True):
+    def _abort(self, box: int | None, kind: str, detail: str, *, stop: bool = True) -> NoReturn:
         self._fault(box, kind, detail, recovery="stop")
         if stop:
             self.backend.stop()
@@ -594,7 +602,8 @@ class CellRun:
             colours=[(150, 110, 70)],
         )
         conveyor = self.world.conveyor
-        length_m, width_m = float(mm_to_m(self.scenario.conveyor.length_mm)), float(mm_to_m(self.scenario.conveyor.width_mm))
+        length_m = float(mm_to_m(self.scenario.conveyor.length_mm))
+        width_m = float(mm_to_m(self.scenario.conveyor.width_mm))
         self.recorder.static_boxes(
             "conveyor",
             centres_m=[[conveyor.end_x_m + length_m / 2.0, conveyor.pick_xy_m[1], conveyor.top_z_m / 2.0]],

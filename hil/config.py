@@ -274,7 +274,8 @@ class CalibrationConfig(Section):
     model: Literal["quadratic", "homography"] = "quadratic"
     plate_cols: int = Field(8, ge=2, le=40)
     plate_rows: int = Field(5, ge=2, le=40)
-    spacing_mm: PositiveFloat = Field(40.0, le=500.0, description="between circle centres (8 x 5 at 40 mm spans the view)")
+    spacing_mm: PositiveFloat = Field(40.0, le=500.0,
+                                      description="between circle centres (8 x 5 at 40 mm spans the view)")
     circle_diameter_mm: PositiveFloat = Field(16.0, le=200.0, description="white discs on the dark plate")
     plate_height: Literal["box_top", "belt"] = "box_top"
     test_points: int = Field(120, ge=6, le=100000, description="test boxes measured against ground truth")
@@ -314,7 +315,8 @@ JointJerk = Annotated[float, Field(gt=0, le=MAX_JERK)]
 class MotionConfig(Section):
     """Joint-space limits beyond the motors' speed, heights, dwells and blending."""
 
-    z_max_accel_mm_s2: PositiveFloat = Field(6000.0, le=MAX_ACCEL, description="Z acceleration limit (checked by the torque check)")
+    z_max_accel_mm_s2: PositiveFloat = Field(6000.0, le=MAX_ACCEL,
+                                             description="Z acceleration limit (checked by the torque check)")
     z_max_jerk_mm_s3: PositiveFloat = Field(300000.0, le=MAX_JERK, description="Z jerk limit")
     joint_max_accel_deg_s2: Annotated[tuple[JointAccel, JointAccel, JointAccel], Lax] = Field(
         (320.0, 640.0, 3000.0), description="j1, j2, j3 acceleration limits")
@@ -324,7 +326,8 @@ class MotionConfig(Section):
     clearance_margin_mm: NonNegativeFloat = Field(5.0, le=1000.0, description="above the stack top or the belt boxes")
     blend: bool = Field(True, description="overlap vertical and horizontal motion above the clearance height")
     grasp_dwell_s: NonNegativeFloat = Field(0.10, le=10.0, description="standstill at the pick while the vacuum builds")
-    release_dwell_s: NonNegativeFloat = Field(0.10, le=10.0, description="standstill at the place while the box lets go")
+    release_dwell_s: NonNegativeFloat = Field(0.10, le=10.0,
+                                              description="standstill at the place while the box lets go")
     control_dt_s: float = Field(1.0 / 240.0, ge=1.0e-4, le=0.1)
 
 
@@ -347,9 +350,14 @@ class PhysicsConfig(Section):
     dt_s: float = Field(1.0 / 240.0, ge=1.0e-4, le=0.05)
     solver_iterations: int = Field(50, ge=1, le=1000)
     gravity_m_s2: float = Field(-9.81, ge=-100.0, le=0.0)
-    drive_position_gain: float = Field(1.0, gt=0.0, le=1.0, description="joint drive positionGain (1 = reach the target in one step)")
-    drive_velocity_gain: float = Field(1.0, gt=0.0, le=1.0, description="joint drive velocityGain on the target velocity")
-    rest_sleep_s: float = Field(0.3, ge=0.0, le=10.0, description="a box off the belt still this long is put to sleep (0: Bullet's own 2 s only)")
+    drive_position_gain: float = Field(1.0, gt=0.0, le=1.0,
+                                       description="joint drive positionGain (1 = reach the target in one step)")
+    drive_velocity_gain: float = Field(1.0, gt=0.0, le=1.0,
+                                       description="joint drive velocityGain on the target velocity")
+    rest_sleep_s: float = Field(
+        0.3, ge=0.0, le=10.0,
+        description="a box off the belt still this long is put to sleep (0: Bullet's own 2 s only)",
+    )
     rest_speed_mm_s: float = Field(1.0, gt=0.0, le=100.0, description="a box slower than this counts as still")
     rest_spin_deg_s: float = Field(1.0, gt=0.0, le=100.0, description="a box turning slower than this counts as still")
 
@@ -483,7 +491,7 @@ class Scenario(Section):
             raise ValueError(f"boxes.count = {self.boxes.count} exceeds the {cells} pallet cells")
         return self
 
-    def with_updates(self, updates: dict[str, Any]) -> "Scenario":
+    def with_updates(self, updates: dict[str, Any]) -> Scenario:
         """A copy with dotted-path overrides (`{"boxes.count": 3}`), validated like a file."""
         data = self.model_dump(mode="python", exclude={"source"})
         for dotted, value in updates.items():
@@ -544,7 +552,7 @@ _PATH_KEYS = (("robot", "urdf"), ("vision", "calibration", "file"))
 def _absolutize_paths(data: dict[str, Any], base_dir: Path) -> dict[str, Any]:
     # Paths are relative to the file that names them, so an `extends` chain keeps them right.
     for keys in _PATH_KEYS:
-        node = data
+        node: Any = data
         for key in keys[:-1]:
             node = node.get(key) if isinstance(node, dict) else None
         if isinstance(node, dict) and isinstance(node.get(keys[-1]), str):

@@ -16,7 +16,7 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
 
@@ -81,20 +81,20 @@ def load_geometry(urdf_path: Path) -> ScaraGeometry:
         l3_m=origins["tool"][0],
         tool_z_offset_m=sum(origin[2] for origin in origins.values()),
         z_limits_m=limits["z"],
-        lower_rad=tuple(limits[n][0] for n in ("j1", "j2", "j3")),
-        upper_rad=tuple(limits[n][1] for n in ("j1", "j2", "j3")),
+        lower_rad=(limits["j1"][0], limits["j2"][0], limits["j3"][0]),
+        upper_rad=(limits["j1"][1], limits["j2"][1], limits["j3"][1]),
         source=urdf_path,
     )
 
 
-def _floats(text: str | None, path: Path, joint: str) -> tuple[float, ...]:
+def _floats(text: str | None, path: Path, joint: str | None) -> tuple[float, ...]:
     try:
         return tuple(float(v) for v in (text or "0 0 0").split())
     except ValueError:
         raise ConfigError(f"{path}: joint {joint}: bad number list {text!r}") from None
 
 
-def _origin_xyz(joint: ET.Element, path: Path) -> tuple[float, float, float]:
+def _origin_xyz(joint: ET.Element, path: Path) -> tuple[float, ...]:
     origin = joint.find("origin")
     if origin is not None and any(abs(v) > 1e-12 for v in _floats(origin.get("rpy"), path, joint.get("name"))):
         raise ConfigError(f"{path}: joint {joint.get('name')}: origin rpy must be 0 for a planar SCARA")
@@ -105,7 +105,8 @@ def _limits(joint: ET.Element, path: Path) -> tuple[float, float]:
     limit = joint.find("limit")
     if limit is None:
         raise ConfigError(f"{path}: joint {joint.get('name')}: no <limit>")
-    return float(limit.get("lower")), float(limit.get("upper"))
+    # A <limit> without lower/upper raises TypeError here (float(None)), as it always has.
+    return float(limit.get("lower")), float(limit.get("upper"))  # type: ignore[arg-type]
 
 
 # ---------------------------------------------------------------- forward / inverse
@@ -195,7 +196,7 @@ class IkSolution:
 
 def _solution(geometry: ScaraGeometry, q: np.ndarray, tool_rad: float, elbow: Elbow) -> IkSolution:
     return IkSolution(
-        joints_rad=tuple(float(v) for v in q),
+        joints_rad=cast("tuple[float, float, float]", tuple(float(v) for v in q)),
         tool_rad=float(wrap_rad(tool_rad)),
         elbow=elbow,
         margin_rad=float(margin_array(geometry, q)),
@@ -231,7 +232,8 @@ def yaw_grid(samples: int = _YAW_SAMPLES) -> np.ndarray:
     return np.linspace(-np.pi, np.pi, samples, endpoint=False)
 
 
-def margins_over_yaw(geometry: ScaraGeometry, x_m: float, y_m: float, tool_rad: np.ndarray, elbows=ELBOWS):
+def margins_over_yaw(geometry: ScaraGeometry, x_m: float | np.ndarray, y_m: float | np.ndarray, tool_rad: np.ndarray,
+                     elbows=ELBOWS):
     """Per elbow, the limit margin at each tool yaw (-inf where out of reach): shape (elbows, yaws)."""
     rows = []
     for e in elbows:
@@ -311,7 +313,9 @@ def choose_grasp(
     pick_elbow = elbows[int(np.argmax(pick_margins[:, i]))]
     place_elbow = elbows[int(np.argmax(place_margins[:, i]))]
     return GraspChoice(
-        pick=_solution(geometry, inverse_array(geometry, *pick_xy_m, pick_tool[i], pick_elbow), pick_tool[i], pick_elbow),
+        pick=_solution(
+            geometry, inverse_array(geometry, *pick_xy_m, pick_tool[i], pick_elbow), pick_tool[i], pick_elbow
+        ),
         place=_solution(
             geometry, inverse_array(geometry, *place_xy_m, place_tool[i], place_elbow), place_tool[i], place_elbow
         ),

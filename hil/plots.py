@@ -9,6 +9,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (backend must be chosen first)
 import numpy as np  # noqa: E402
+from matplotlib.collections import PathCollection  # noqa: E402
 
 
 def workspace_png(path: Path, points_mm: np.ndarray, *, base_x_mm: float, max_reach_mm: float, marks_mm=()) -> None:
@@ -28,7 +29,9 @@ def workspace_png(path: Path, points_mm: np.ndarray, *, base_x_mm: float, max_re
     ax.set_title(f"SCARA workspace: {len(points_mm):,} sampled poses")
     ax.grid(True, lw=0.3)
     legend = ax.legend(loc="lower left", fontsize=8)
-    legend.legend_handles[0].set_sizes([20])
+    points_handle = legend.legend_handles[0]
+    assert isinstance(points_handle, PathCollection)  # the scatter's handle comes first
+    points_handle.set_sizes([20])
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)

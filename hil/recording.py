@@ -39,7 +39,7 @@ from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import rerun as rr
@@ -129,7 +129,9 @@ def _signals_deferred() -> Iterator[None]:
         yield
         return
     caught: list[int] = []
-    previous = {sig: signal.signal(sig, lambda signum, _frame: caught.append(signum)) for sig in (signal.SIGINT, signal.SIGTERM)}
+    previous = {
+        sig: signal.signal(sig, lambda signum, _frame: caught.append(signum)) for sig in (signal.SIGINT, signal.SIGTERM)
+    }
     try:
         yield
     finally:
@@ -172,7 +174,7 @@ class _Step:
         steps = np.asarray(values, dtype=np.float64)
         previous = np.concatenate(([np.nan if self.value is None else self.value], steps[:-1]))
         for i in np.flatnonzero(steps != previous):  # NaN differs from everything: the first sample
-            self.series.add(float(times_s[i]), float(steps[i]))
+            self.series.add(float(times_s[int(i)]), float(steps[i]))
         self.value = float(steps[-1])
 
 
@@ -239,11 +241,11 @@ class Recorder:
 
     # -- lifetime
 
-    def __enter__(self) -> "Recorder":
+    def __enter__(self) -> Recorder:
         self._exits.enter_context(sigterm_raises())
         return self
 
-    def __exit__(self, exc_type, exc, _tb) -> bool:
+    def __exit__(self, exc_type, exc, _tb) -> Literal[False]:
         try:
             if exc_type is not None and not self._closed:
                 self._log_abort(exc_type, exc)
@@ -344,7 +346,8 @@ class Recorder:
         """Vacuum valve output and vacuum switch input; call every step, only the changes are stored."""
         self.suction_series([t_s], valve_open=[valve_open], switch_made=[switch_made])
 
-    def suction_series(self, times_s: Sequence[float], *, valve_open: Sequence[bool], switch_made: Sequence[bool]) -> None:
+    def suction_series(self, times_s: Sequence[float], *, valve_open: Sequence[bool],
+                       switch_made: Sequence[bool]) -> None:
         """`suction` for a batch of samples in time order (a phase's, say)."""
         if not len(times_s):
             return
@@ -387,7 +390,8 @@ class Recorder:
         self._at(t_s)
         self._stream.log(CAMERA_IMAGE, _encoded(image, self._jpeg_quality))
         centroids = np.asarray(centroids_px, dtype=np.float64).reshape(-1, 2)
-        self._stream.log(f"{CAMERA_IMAGE}/centroids_px", rr.Points2D(centroids, labels=labels, radii=3.0, colors=_DETECTION))
+        self._stream.log(f"{CAMERA_IMAGE}/centroids_px",
+                         rr.Points2D(centroids, labels=labels, radii=3.0, colors=_DETECTION))
         polygons = [np.asarray(outline, dtype=np.float64).reshape(-1, 2) for outline in outlines_px]
         closed = [np.vstack((corners, corners[:1])) for corners in polygons]
         self._stream.log(f"{CAMERA_IMAGE}/outlines_px", rr.LineStrips2D(closed, colors=_DETECTION, radii=1.0))
@@ -474,7 +478,7 @@ class Recorder:
         for link_name, visuals in _urdf_visuals(urdf).items():
             paths = self._tree.get_visual_geometry_paths(link_name)
             for path, (geometry, rgba) in zip(paths, visuals):
-                archetype = {"box": rr.Boxes3D, "cylinder": rr.Cylinders3D}.get(geometry)
+                archetype = rr.Boxes3D if geometry == "box" else rr.Cylinders3D if geometry == "cylinder" else None
                 if archetype is not None:
                     colour = None if rgba is None else np.round(np.asarray(rgba) * 255.0).astype(np.uint8)
                     self._stream.log(path, archetype.from_fields(colors=colour, fill_mode="solid"), static=True)
@@ -536,7 +540,8 @@ class Recorder:
         self._stream.log(
             BOXES,
             rr.Boxes3D(
-                centers=centres, half_sizes=sizes / 2.0, quaternions=quats, colors=colours, labels=labels, fill_mode="solid"
+                centers=centres, half_sizes=sizes / 2.0, quaternions=quats, colors=colours, labels=labels,
+                fill_mode="solid",
             ),
         )
 
@@ -550,7 +555,8 @@ class Recorder:
                 times_s, values = series.times_s[:], series.values[:]
                 series.times_s.clear()
                 series.values.clear()
-                self._stream.send_columns(path, indexes=[_time_column(times_s)], columns=rr.Scalars.columns(scalars=values))
+                self._stream.send_columns(path, indexes=[_time_column(times_s)],
+                                          columns=rr.Scalars.columns(scalars=values))
 
     def _flush_joints(self) -> None:
         if not self._joint_batches:
@@ -577,6 +583,7 @@ class Recorder:
     def _send_robot(self, times_s, positions) -> None:
         index = [_time_column(times_s)]
         for a, joint in enumerate(self._joints):
+            assert joint is not None  # load_geometry has checked that the URDF has every joint
             columns = joint.compute_transform_columns(positions[:, a].tolist(), clamp=False)
             self._stream.send_columns(f"{ROBOT}/joints/{joint.name}", indexes=index, columns=columns)
 
@@ -599,10 +606,10 @@ class NullRecorder:
 
     path = None
 
-    def __enter__(self) -> "NullRecorder":
+    def __enter__(self) -> NullRecorder:
         return self
 
-    def __exit__(self, exc_type, exc, _tb) -> bool:
+    def __exit__(self, exc_type, exc, _tb) -> Literal[False]:
         return False
 
     def close(self) -> None:
@@ -679,7 +686,7 @@ def _urdf_visuals(urdf: Path) -> dict[str, list[tuple[str, tuple[float, ...] | N
     named = {m.get("name"): m.find("color") for m in root.findall("material")}
     visuals: dict[str, list[tuple[str, tuple[float, ...] | None]]] = {}
     for link in root.findall("link"):
-        entries = visuals.setdefault(link.get("name"), [])
+        entries = visuals.setdefault(link.attrib["name"], [])  # URDF links are named
         for visual in link.findall("visual"):
             geometry = visual.find("geometry")
             kind = geometry[0].tag if geometry is not None and len(geometry) else ""
@@ -703,7 +710,7 @@ def _encoded(image, jpeg_quality: int):
     if isinstance(image, bytes | bytearray | memoryview):
         return rr.EncodedImage(contents=bytes(image), media_type="image/jpeg")
     pixels = np.asarray(image, dtype=np.uint8)
-    colour_model = "L" if pixels.ndim == 2 else "RGB"
+    colour_model: Literal["L", "RGB"] = "L" if pixels.ndim == 2 else "RGB"
     return rr.Image(pixels, color_model=colour_model).compress(jpeg_quality=jpeg_quality)
 
 
@@ -741,7 +748,8 @@ def _blueprint() -> rrb.Blueprint:
     left = rrb.Vertical(
         scene,
         rrb.Horizontal(
-            rrb.Spatial2DView(name="camera (px)", origin=f"/{CAMERA_IMAGE}"), rrb.TextLogView(name="events", origin=f"/{EVENTS}")
+            rrb.Spatial2DView(name="camera (px)", origin=f"/{CAMERA_IMAGE}"),
+            rrb.TextLogView(name="events", origin=f"/{EVENTS}"),
         ),
         row_shares=[3, 2],
     )
@@ -793,7 +801,9 @@ def summarize_recording(path: Path) -> dict[str, Any]:
             events.extend(_text_rows(chunk.to_record_batch()))
         elif entity == "__properties/run":
             batch = chunk.to_record_batch()
-            values = {name: batch.column(name)[0].as_py()[0] for name in batch.schema.names if not name.startswith("rerun.")}
+            values = {
+                name: batch.column(name)[0].as_py()[0] for name in batch.schema.names if not name.startswith("rerun.")
+            }
             properties.update(values)
     events.sort()
     return {

@@ -29,7 +29,8 @@ def error_stats_mm(errors_m) -> dict[str, float | None]:
     values = np.abs(np.asarray(errors_m, dtype=float)) * 1000.0
     if values.size == 0:
         return {"mean": None, "max": None, "std": None}
-    return {"mean": round(float(values.mean()), 4), "max": round(float(values.max()), 4), "std": round(float(values.std()), 4)}
+    return {"mean": round(float(values.mean()), 4), "max": round(float(values.max()), 4),
+            "std": round(float(values.std()), 4)}
 
 
 @dataclass

@@ -8,7 +8,7 @@ recording whose last entries say what happened.
 from __future__ import annotations
 
 import time
-from contextlib import ExitStack
+from contextlib import ExitStack, suppress
 from pathlib import Path
 
 import numpy as np
@@ -76,7 +76,8 @@ def execute_run(
     calibration = scenario_calibration(scenario, calibration_rng, rig=rig)
     with ExitStack() as stack:
         stack.enter_context(sigterm_raises())
-        recorder = stack.enter_context(open_recorder(path, scenario, seed=scenario.seed, backend=scenario.backend.kind))
+        recorder = open_recorder(path, scenario, seed=scenario.seed, backend=scenario.backend.kind)
+        stack.enter_context(recorder)  # its __enter__ returns itself
         try:
             backend = open_backend(scenario, world_rng, recorder, gui=gui, allow_hardware=allow_hardware,
                                    reset_plc=reset_plc)
@@ -119,10 +120,9 @@ def _not_started(scenario: Scenario, recorder, exc: Exception, path: Path | None
 
 
 def _stop_quietly(backend) -> None:
-    try:
+    # The link may already be gone; the PLC watchdog then stops the axes itself.
+    with suppress(Exception):
         backend.stop()
-    except Exception:  # the link may already be gone; the PLC watchdog then stops the axes itself
-        pass
 
 
 def _summary(data: dict) -> str:

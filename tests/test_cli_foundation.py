@@ -10,7 +10,8 @@ def test_validate_default_is_feasible_with_five_degree_margin(hil):
     assert len(result.data["cells"]) == 27
     assert min(c["margin_deg"] for c in result.data["cells"]) >= 5.0
     first = result.data["cells"][0]
-    assert set(first) >= {"index", "layer", "x_mm", "y_mm", "z_mm", "tool_deg", "elbow", "joints_deg", "margin_deg", "violations"}
+    assert set(first) >= {"index", "layer", "x_mm", "y_mm", "z_mm", "tool_deg", "elbow", "joints_deg", "margin_deg",
+                          "violations"}
     assert [c["index"] for c in result.data["cells"]] == list(range(1, 28))
     assert result.data["suggestion"] is None
 

@@ -45,17 +45,21 @@ MALFORMED = {
     "unknown_top_key": (_head() + 'colour = "red"\n', "colour: unknown key"),
     "unknown_nested_key": (_head() + "[motion]\nspeedy = 1\n", "motion.speedy: unknown key"),
     "wrong_type": (_head() + '[conveyor]\nspeed_mm_s = "fast"\n', "conveyor.speed_mm_s"),
-    "negative_length": (_head() + "[boxes]\nsize_mm = [-50.0, 60.0, 10.0]\n", "boxes.size_mm.0: Input should be greater than 0"),
+    "negative_length": (_head() + "[boxes]\nsize_mm = [-50.0, 60.0, 10.0]\n",
+                        "boxes.size_mm.0: Input should be greater than 0"),
     "missing_section": ('name = "bad"\n[motion]\nblend = true\n', "robot: missing required key"),
     "toml_syntax": (_head() + "[motion\nblend = true\n", "TOML syntax error"),
     "missing_urdf": ('name = "bad"\n[robot]\nurdf = "nowhere/scara.urdf"\n', "robot.urdf: file not found"),
-    "out_of_range": (_head() + "[camera]\nfov_deg = 500\n", "camera.fov_deg: Input should be less than or equal to 120"),
+    "out_of_range": (_head() + "[camera]\nfov_deg = 500\n",
+                     "camera.fov_deg: Input should be less than or equal to 120"),
     "too_many_boxes": (_head() + "[boxes]\ncount = 40\n", "boxes.count = 40 exceeds the 27 pallet cells"),
     "bad_hsv": (_head() + "[vision.colours.red]\nlow = [200, 0, 0]\nhigh = [10, 255, 255]\n", "vision.colours.red"),
     "bad_enum": (_head() + '[vision]\nmethod = "sift"\n', "vision.method"),
-    "fault_two_triggers": (_head() + '[[faults]]\nkind = "conveyor_jam"\nbox = 2\nat_s = 3.0\n', "faults.0: Value error, give exactly one trigger"),
+    "fault_two_triggers": (_head() + '[[faults]]\nkind = "conveyor_jam"\nbox = 2\nat_s = 3.0\n',
+                           "faults.0: Value error, give exactly one trigger"),
     "missing_extends": ('extends = "nope.toml"\n' + _head(), "nope.toml: file not found"),
-    "curve_not_ascending": (_head() + "[motors]\npullout_curve = [[100.0, 1.0], [50.0, 0.5]]\n", "motors.pullout_curve"),
+    "curve_not_ascending": (_head() + "[motors]\npullout_curve = [[100.0, 1.0], [50.0, 0.5]]\n",
+                            "motors.pullout_curve"),
     "hardware_in_file": (_head() + "[backend]\nallow_hardware = true\n",
                          "backend.allow_hardware: not a scenario setting; pass --allow-hardware on the command line"),
     "hardware_after_another_error": (_head() + "[camera]\nfov_deg = 500\n[backend]\nallow_hardware = true\n",
@@ -79,7 +83,8 @@ def test_malformed_scenario_exits_2_with_one_line_naming_the_key(kind, tmp_path,
 
 def test_missing_scenario_file_exits_2_without_traceback(tmp_path):
     result = subprocess.run(
-        [sys.executable, "-m", "hil", "validate", str(tmp_path / "absent.toml")], capture_output=True, text=True, timeout=60
+        [sys.executable, "-m", "hil", "validate", str(tmp_path / "absent.toml")],
+        capture_output=True, text=True, timeout=60,
     )
     assert result.returncode == 2
     assert result.stderr.strip().endswith("absent.toml: file not found")

@@ -26,5 +26,7 @@ def test_wheel_ships_urdf_and_scenarios_inside_the_package(tmp_path):
     )
     wheel = next(tmp_path.glob("scara_hil-*.whl"))
     names = set(zipfile.ZipFile(wheel).namelist())
-    assert {"hil/urdf/scara.urdf", "hil/scenarios/default.toml", "hil/scenarios/paper.toml", "hil/scenarios/smoke.toml"} <= names
+    assert {
+        "hil/urdf/scara.urdf", "hil/scenarios/default.toml", "hil/scenarios/paper.toml", "hil/scenarios/smoke.toml"
+    } <= names
     assert "hil/cli/__init__.py" in names

@@ -103,9 +103,11 @@ def test_fault_entry_is_validated_per_kind(default_scenario, entry, message):
 
 def test_plc_fault_on_the_simulator_is_a_config_error(default_scenario):
     scenario = default_scenario.with_updates({"faults": [{"kind": "plc_comm_loss", "box": 1}]})
-    with World(scenario, np.random.default_rng(0), feeder=False) as world:
-        with pytest.raises(ConfigError, match="faults.0.kind: plc_comm_loss needs the embedded PLC emulator"):
-            FaultInjector(scenario, world, CameraRig(scenario.camera))
+    with (
+        World(scenario, np.random.default_rng(0), feeder=False) as world,
+        pytest.raises(ConfigError, match="faults.0.kind: plc_comm_loss needs the embedded PLC emulator"),
+    ):
+        FaultInjector(scenario, world, CameraRig(scenario.camera))
 
 
 def test_fault_on_a_box_beyond_the_count_is_a_config_error(hil, tmp_path):

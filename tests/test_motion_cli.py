@@ -77,7 +77,8 @@ def test_absurd_accelerations_exit_1_with_a_lost_step_risk(hil, tmp_path):
 
 def test_a_joint_limit_violation_exits_1_naming_box_phase_and_joint(hil, tmp_path):
     scenario = tmp_path / "tall.toml"
-    scenario.write_text('extends = "' + str(bundled_scenario("smoke")) + '"\n[pallet]\ntop_z_mm = 285.0\n[robot]\nhome_joints_deg = [0.0, 90.0, 0.0]\n')
+    scenario.write_text('extends = "' + str(bundled_scenario("smoke")) + '"\n'
+                        '[pallet]\ntop_z_mm = 285.0\n[robot]\nhome_joints_deg = [0.0, 90.0, 0.0]\n')
     result = hil("plan", str(scenario), "--no-blend", json=True)
     assert result.code == 1
     assert result.data["limits_ok"] is False

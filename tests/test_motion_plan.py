@@ -129,7 +129,8 @@ def test_a_later_box_starting_away_from_its_pick_first_moves_above_it(default_sc
 def test_a_place_above_the_z_stroke_is_a_planning_error_naming_box_phase_and_joint(default_scenario):
     # Home sits over the pallet; keep it away so the place is what breaks the stroke.
     high = default_scenario.with_updates({"pallet.top_z_mm": 285.0, "robot.home_joints_deg": (0.0, 90.0, 0.0)})
-    with pytest.raises(PlanningError, match=r"box 1, transfer: z \[.*\] mm leaves the joint range z \[40.0, 300.0\] mm"):
+    with pytest.raises(PlanningError,
+                       match=r"box 1, transfer: z \[.*\] mm leaves the joint range z \[40.0, 300.0\] mm"):
         plan_scenario(high, blend=False)
 
 

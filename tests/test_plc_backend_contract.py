@@ -7,8 +7,8 @@ from hil.backend.base import Backend, BackendError
 from hil.backend.plc import PlcBackend
 from hil.backend.sim import SimBackend
 from hil.errors import PlanningError
-from hil.plc.emulator import EmulatorThread
 from hil.planning.plan import plan_scenario
+from hil.plc.emulator import EmulatorThread
 
 # Where a finished phase leaves the arm: the simulator's drives track within 0.1 mm / 1 mrad; the
 # PLC rounds to a pulse (3 µm on z, 0.3 mrad on j1 behind its 3:1 gear).

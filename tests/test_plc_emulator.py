@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from pymodbus.constants import ExcCodes
 
+from hil.plc.client import PlcStatus
 from hil.plc.emulator import MailboxMachine, WriteRefused
 from hil.plc.pulses import SegmentTable, segment_table
 from hil.plc.registers import (
@@ -20,7 +21,6 @@ from hil.plc.registers import (
     IoBit,
     int32_to_words,
 )
-from hil.plc.client import PlcStatus
 
 SEGMENT_S = 0.010
 

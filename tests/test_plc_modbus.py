@@ -1,12 +1,12 @@
 """The emulator over real Modbus: what it answers, what it refuses, and a third-party client (mbpoll)."""
 
 import json
-from contextlib import contextmanager
 import shutil
 import signal
 import socket
 import subprocess
 import sys
+from contextlib import contextmanager
 
 import pytest
 from pymodbus.client import ModbusTcpClient
@@ -72,9 +72,8 @@ def test_a_coil_write_gets_illegal_address(modbus, operand):
 
 
 def test_the_client_reports_an_exception_response_as_a_comm_error(emulator):
-    with PlcClient(emulator.url) as client:
-        with pytest.raises(PlcCommError, match="Modbus exception 2"):
-            client.write_words(FIELDS["version"].d, [7])
+    with PlcClient(emulator.url) as client, pytest.raises(PlcCommError, match="Modbus exception 2"):
+        client.write_words(FIELDS["version"].d, [7])
 
 
 @needs_mbpoll
@@ -84,7 +83,8 @@ def test_mbpoll_reads_the_status_block_and_32_bit_positions(emulator):
     assert words[0] == MAILBOX_VERSION
     with PlcClient(emulator.url) as client:
         client.set_position([0, -123456, 70000, 3])
-    positions = _mbpoll("-m", "tcp", "-p", port, "-t", "4:int", "-r", str(d_address(FIELDS["position"].d)), "-c", "4", "127.0.0.1")
+    positions = _mbpoll("-m", "tcp", "-p", port, "-t", "4:int", "-r", str(d_address(FIELDS["position"].d)), "-c", "4",
+                        "127.0.0.1")
     assert positions == [0, -123456, 70000, 3]
 
 
@@ -101,7 +101,8 @@ def test_a_separately_started_plc_emulator_serves_mbpoll(tmp_path):
     summary = tmp_path / "emulator.json"
     with _emulator_process("--port", str(port), "--json", str(summary)) as banner:
         assert f"127.0.0.1:{port}" in banner
-        words = _mbpoll("-m", "tcp", "-p", str(port), "-t", "4", "-r", str(d_address(STATUS_FIRST)), "-c", "2", "127.0.0.1")
+        words = _mbpoll("-m", "tcp", "-p", str(port), "-t", "4", "-r", str(d_address(STATUS_FIRST)), "-c", "2",
+                        "127.0.0.1")
         assert words[0] == MAILBOX_VERSION
     assert json.loads(summary.read_text())["state"] == "DISABLED"
 
@@ -166,7 +167,8 @@ def test_a_non_loopback_host_without_allow_remote_exits_2_before_binding(hil, mo
     monkeypatch.setattr(plc_emulator, "PlcEmulator", _must_not_serve)
     result = hil("plc-emulator", "--host", host, "--duration-s", "1")
     assert result.code == 2
-    assert result.err.strip() == f"hil: error: --host {host}: not a loopback address; pass --allow-remote to serve other machines"
+    assert result.err.strip() == (f"hil: error: --host {host}: not a loopback address; "
+                                  "pass --allow-remote to serve other machines")
 
 
 @pytest.mark.parametrize(("args", "allowed"), [

@@ -8,8 +8,8 @@ import pytest
 import hil.plc
 from hil.config import BackendConfig
 from hil.plc.registers import (
-    BANKS,
     BANK_SEGMENTS,
+    BANKS,
     COMMAND_FIELDS,
     IO_PINS,
     MAILBOX_VERSION,
@@ -70,13 +70,18 @@ def test_every_device_the_program_uses_is_in_the_register_map():
 
 def test_every_mailbox_word_is_handled_by_the_program():
     used = used_operands()
-    missing = [f.name for f in STATUS_FIELDS + COMMAND_FIELDS if not any(("D", d) in used for d in range(f.d, f.last + 1))]
+    missing = [
+        f.name for f in STATUS_FIELDS + COMMAND_FIELDS if not any(("D", d) in used for d in range(f.d, f.last + 1))
+    ]
     assert not missing
 
 
-@pytest.mark.parametrize("pins", [IO_PINS, PROGRAM_DEVICES, SPECIAL_DEVICES, [p for pair in PULSE_CHANNELS for p in pair]])
+@pytest.mark.parametrize(
+    "pins", [IO_PINS, PROGRAM_DEVICES, SPECIAL_DEVICES, [p for pair in PULSE_CHANNELS for p in pair]]
+)
 def test_every_listed_device_appears_in_the_program(pins):
-    used = used_operands() | {(t[0], int(t[1:])) for tokens in instructions() for t in tokens if re.fullmatch(r"T[0-9]+", t)}
+    timers = {(t[0], int(t[1:])) for tokens in instructions() for t in tokens if re.fullmatch(r"T[0-9]+", t)}
+    used = used_operands() | timers
     stale = [pin.name for pin in pins if not any((o.device, o.number) in used for o in pin.operands())]
     assert not stale
 

@@ -72,8 +72,10 @@ def test_a_segment_over_200_khz_is_a_planning_error():
 
 
 def test_table_problem_flags_a_frequency_too_low_for_its_count():
-    assert table_problem(np.array([[100, 0, 0, 0]]), np.array([[100, 0, 0, 0]]), 10) == (0, 0, "frequency too low for the count")
-    assert table_problem(np.array([[0, 0, 0, 5]]), np.array([[0, 0, 0, MAX_PULSE_HZ + 1]]), 10)[2].startswith("frequency above")
+    low = table_problem(np.array([[100, 0, 0, 0]]), np.array([[100, 0, 0, 0]]), 10)
+    assert low == (0, 0, "frequency too low for the count")
+    high = table_problem(np.array([[0, 0, 0, 5]]), np.array([[0, 0, 0, MAX_PULSE_HZ + 1]]), 10)
+    assert high[2].startswith("frequency above")
     assert table_problem(np.array([[9, 0, 0, 0]]), pulse_frequencies_hz(np.array([[9, 0, 0, 0]]), 10), 10) is None
 
 
@@ -104,7 +106,8 @@ def test_stop_ramp_falls_linearly_to_zero_truncating_toward_zero():
 
 def test_scale_follows_the_scenario_motors_section():
     motors = load_scenario("default").motors
-    assert PulseScale.from_motors(motors).pulses_per_unit[1] == pytest.approx(6400 * motors.j1.gear_ratio / (2 * math.pi))
+    expected = 6400 * motors.j1.gear_ratio / (2 * math.pi)
+    assert PulseScale.from_motors(motors).pulses_per_unit[1] == pytest.approx(expected)
 
 
 def test_count_limits_bracket_the_joint_limits(scale, geometry):

@@ -33,9 +33,8 @@ def _clean(data):
 
 @pytest.mark.parametrize("transport", ["tcp", "rtu"])
 def test_smoke_is_fault_free_under_cpu_burners_and_cell_stalls(hil, transport):
-    with EmulatorProcess(transport) as plc:
-        with cpu_burners(), stalled_cell(STALL_S):
-            result = hil("run", "smoke", "--backend", "plc", "--plc", plc.url, "--no-record", json=True)
+    with EmulatorProcess(transport) as plc, cpu_burners(), stalled_cell(STALL_S):
+        result = hil("run", "smoke", "--backend", "plc", "--plc", plc.url, "--no-record", json=True)
     assert result.code == 0, result.out
     _clean(result.data)
     assert plc.seen["fault"] == "NONE"

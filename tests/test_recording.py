@@ -20,13 +20,13 @@ from hil.recording import (
     QUANTITIES,
     NullRecorder,
     Recorder,
+    _signals_deferred,
+    _times_ns,
     default_recording_path,
     joint_series_path,
     open_recorder,
     sigterm_raises,
     summarize_recording,
-    _signals_deferred,
-    _times_ns,
 )
 
 DT_S = 1.0 / 240.0
@@ -66,8 +66,10 @@ def _boxes(recorder, t_s: float, count: int) -> None:
 
 def _record_run(recorder, *, steps: int, boxes: int = 3) -> None:
     """A small run through the whole API: every step logs joints, the robot, boxes and suction."""
-    recorder.static_boxes("pallet", centres_m=[(0.5, -0.14, 0.095)], sizes_m=[(0.16, 0.19, 0.01)], colours=[(150, 110, 60)])
-    recorder.static_boxes("conveyor", centres_m=[(0.85, 0.2, 0.09)], sizes_m=[(0.8, 0.16, 0.02)], colours=[(60, 60, 60)])
+    recorder.static_boxes("pallet", centres_m=[(0.5, -0.14, 0.095)], sizes_m=[(0.16, 0.19, 0.01)],
+                          colours=[(150, 110, 60)])
+    recorder.static_boxes("conveyor", centres_m=[(0.85, 0.2, 0.09)], sizes_m=[(0.8, 0.16, 0.02)],
+                          colours=[(60, 60, 60)])
     world_from_camera = np.eye(4)
     world_from_camera[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking straight down
     world_from_camera[:3, 3] = (0.45, 0.2, 0.7)
@@ -316,11 +318,10 @@ def test_plc_traffic_and_pulses_are_plotted_per_request_kind_and_axis(tmp_path, 
 
 def test_an_exception_in_the_run_leaves_a_complete_file_ending_with_the_abort(tmp_path, smoke):
     path = tmp_path / "crash.rrd"
-    with pytest.raises(ZeroDivisionError):
-        with Recorder(path, smoke, seed=0) as recorder:
-            for k in range(50):
-                recorder.joint_state(k * DT_S, _q(0.0), np.zeros(4), np.zeros(4), np.zeros(4))
-            1 / 0
+    with pytest.raises(ZeroDivisionError), Recorder(path, smoke, seed=0) as recorder:
+        for k in range(50):
+            recorder.joint_state(k * DT_S, _q(0.0), np.zeros(4), np.zeros(4), np.zeros(4))
+        raise ZeroDivisionError("division by zero")  # a bug in the middle of the run
     summary = summarize_recording(path)
     assert summary["complete"] is True
     assert summary["entities"]["plots/joint/j2/velocity_deg_s"] == 50
@@ -349,7 +350,10 @@ with Recorder(Path(sys.argv[1]), load_scenario("smoke"), seed=0, flush_every_s=0
 
 @pytest.mark.parametrize(
     ("sig", "last_event", "exit_codes"),
-    [(signal.SIGINT, "run interrupted (Ctrl-C)", (-signal.SIGINT, 1, 130)), (signal.SIGTERM, "run terminated (SIGTERM)", (143,))],
+    [
+        (signal.SIGINT, "run interrupted (Ctrl-C)", (-signal.SIGINT, 1, 130)),
+        (signal.SIGTERM, "run terminated (SIGTERM)", (143,)),
+    ],
     ids=["sigint", "sigterm"],
 )
 def test_a_signal_mid_run_leaves_a_complete_readable_file(tmp_path, sig, last_event, exit_codes):
@@ -357,7 +361,8 @@ def test_a_signal_mid_run_leaves_a_complete_readable_file(tmp_path, sig, last_ev
     script.write_text(_INTERRUPTED_RUN)
     path = tmp_path / "interrupted.rrd"
     process = subprocess.Popen(
-        [sys.executable, str(script), str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path
+        [sys.executable, str(script), str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        cwd=tmp_path,
     )
     try:
         assert process.stdout.readline().strip() == "recording"
@@ -377,10 +382,9 @@ def test_a_signal_mid_run_leaves_a_complete_readable_file(tmp_path, sig, last_ev
 
 def test_a_second_signal_while_the_file_is_closed_waits_for_the_close():
     reached_end = False
-    with pytest.raises(KeyboardInterrupt):
-        with _signals_deferred():
-            signal.raise_signal(signal.SIGINT)
-            reached_end = True
+    with pytest.raises(KeyboardInterrupt), _signals_deferred():
+        signal.raise_signal(signal.SIGINT)
+        reached_end = True
     assert reached_end
 
 

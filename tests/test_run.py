@@ -47,9 +47,9 @@ def test_smoke_run_places_three_boxes_on_a_valid_stack(smoke_run):
 
 def test_report_json_has_the_documented_keys(smoke_run):
     _, data, _ = smoke_run
-    assert set(data) >= {"scenario", "seed", "backend", "boxes_requested", "boxes_placed", "stack_valid", "cycle_time_s",
-                         "vision_error_mm", "placement_error_mm", "max_tilt_deg", "faults", "sim_time_s", "wall_time_s",
-                         "recording"}
+    assert set(data) >= {"scenario", "seed", "backend", "boxes_requested", "boxes_placed", "stack_valid",
+                         "cycle_time_s", "vision_error_mm", "placement_error_mm", "max_tilt_deg", "faults",
+                         "sim_time_s", "wall_time_s", "recording"}
     assert set(data["cycle_time_s"]) == {"mean", "max"}
     assert set(data["vision_error_mm"]["x"]) == {"mean", "max", "std"}
 

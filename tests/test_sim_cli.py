@@ -27,7 +27,8 @@ def test_the_json_has_the_documented_keys(hil):
 
 def test_placement_jitter_beyond_the_position_tolerance_is_unstable_exit_1(hil, tmp_path):
     scenario = tmp_path / "sloppy.toml"
-    scenario.write_text(f'extends = "{bundled_scenario("smoke")}"\nname = "sloppy"\n[stack]\nplacement_jitter_mm = 8.0\n')
+    scenario.write_text(f'extends = "{bundled_scenario("smoke")}"\nname = "sloppy"\n'
+                        '[stack]\nplacement_jitter_mm = 8.0\n')
     result = hil("stack", str(scenario), "--settle-s", "1", json=True)
     assert result.code == 1
     assert result.data["stable"] is False

@@ -105,7 +105,9 @@ def test_the_belt_keeps_its_speed_across_treadmill_wraps(scenario):
 
 
 def test_the_feeder_follows_its_schedule_with_cycling_colours(scenario):
-    three = scenario.with_updates({"boxes.count": 3, "conveyor.feeder.interval_s": 1.0, "conveyor.feeder.max_on_belt": 3})
+    three = scenario.with_updates(
+        {"boxes.count": 3, "conveyor.feeder.interval_s": 1.0, "conveyor.feeder.max_on_belt": 3}
+    )
     with World(three, np.random.default_rng(0)) as world:
         world.step_for(1.5)
         assert world.feeder.pending == 1

@@ -92,9 +92,8 @@ def test_a_removed_box_is_gone_and_numbers_are_not_reused(scenario):
 
 
 def test_an_unknown_colour_is_refused(scenario):
-    with World(scenario, np.random.default_rng(0), feeder=False) as world:
-        with pytest.raises(ValueError, match="blue"):
-            world.add_box((0.2, -0.4, 0.005), colour="blue")
+    with World(scenario, np.random.default_rng(0), feeder=False) as world, pytest.raises(ValueError, match="blue"):
+        world.add_box((0.2, -0.4, 0.005), colour="blue")
 
 
 def test_bodies_have_human_names(scenario):

@@ -30,7 +30,10 @@ def test_pybullet_cup_link_matches_analytic_fk_on_200_random_joint_samples(geome
     client = p.connect(p.DIRECT)
     try:
         robot = p.loadURDF(str(robot_urdf()), useFixedBase=True, physicsClientId=client)
-        names = {p.getJointInfo(robot, i, physicsClientId=client)[1].decode(): i for i in range(p.getNumJoints(robot, physicsClientId=client))}
+        names = {
+            p.getJointInfo(robot, i, physicsClientId=client)[1].decode(): i
+            for i in range(p.getNumJoints(robot, physicsClientId=client))
+        }
         rng = np.random.default_rng(3)
         lo, hi = np.array(geometry.lower_rad), np.array(geometry.upper_rad)
         worst_m = 0.0

@@ -16,7 +16,6 @@ from hil.paths import bundled_scenario
 from hil.planning.feasibility import check_cell, check_cells, check_scenario
 from hil.planning.pallet import pallet_cells
 from hil.planning.reach import PlaceReach, reach_annulus, shrunk_limits
-
 from toolbox import load_tool
 
 MARGIN_RAD = np.radians(5.0)

@@ -23,7 +23,9 @@ def _pairs(count: int = 30) -> list[tuple[float, float, float, float]]:
 
 
 def _write_csv(path, rows, header="u_px,v_px,x_mm,y_mm"):
-    lines = [header] + [",".join(repr(value) if isinstance(value, float) else str(value) for value in row) for row in rows]
+    lines = [header] + [
+        ",".join(repr(value) if isinstance(value, float) else str(value) for value in row) for row in rows
+    ]
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path
 
@@ -98,6 +100,8 @@ def test_calibrate_default_scenario_meets_the_goal_in_json(tmp_path):
 def test_a_missed_goal_exits_1(tmp_path):
     strict = tmp_path / "strict.toml"
     base = default_scenario().as_posix()
-    strict.write_text(f'extends = "{base}"\nname = "strict"\n[vision.calibration]\ngoal_max_mm = 0.001\n', encoding="utf-8")
-    csv_path = _write_csv(tmp_path / "noisy.csv", [(u, v, x + 0.01 * (i % 3), y) for i, (u, v, x, y) in enumerate(_pairs())])
+    strict.write_text(f'extends = "{base}"\nname = "strict"\n[vision.calibration]\ngoal_max_mm = 0.001\n',
+                      encoding="utf-8")
+    noisy = [(u, v, x + 0.01 * (i % 3), y) for i, (u, v, x, y) in enumerate(_pairs())]
+    csv_path = _write_csv(tmp_path / "noisy.csv", noisy)
     assert _exit_code(["calibrate", str(strict), "--points", str(csv_path)]) == 1

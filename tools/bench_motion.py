@@ -35,7 +35,8 @@ def _transfer_input(plan, limits) -> InputParameter:
     transfer = plan.boxes[0].phase("transfer")
     inp = InputParameter(4)
     inp.current_position, inp.target_position = list(transfer.start.q), list(transfer.end.q)
-    inp.max_velocity, inp.max_acceleration, inp.max_jerk = list(limits.velocity), list(limits.acceleration), list(limits.jerk)
+    inp.max_velocity, inp.max_acceleration = list(limits.velocity), list(limits.acceleration)
+    inp.max_jerk = list(limits.jerk)
     return inp
 
 
@@ -67,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"ruckig 4-axis calculations: {calculations:9.0f} /s; with conversion to a phase profile: {profiles:7.0f} /s")
     for blend in (True, False):
         plan = plan_scenario(scenario, blend=blend)
-        plan_s = _median_s(lambda: plan_scenario(scenario, blend=blend), args.repeats)
+        plan_s = _median_s(lambda: plan_scenario(scenario, blend=blend), args.repeats)  # noqa: B023 - timed now
         profiles = len([p for p in plan.phases if not p.is_dwell])
         summary = summarize(plan, limits)
         label = "blend   " if blend else "no blend"

@@ -60,7 +60,8 @@ def _pick_up_box(world: World) -> None:
 
 
 def _report(label: str, steps_per_s: float, dt_s: float) -> None:
-    print(f"{label:<44} {steps_per_s:9.0f} steps/s   {steps_per_s * dt_s:6.1f}x real time   {1e6 / steps_per_s:7.1f} us/step")
+    print(f"{label:<44} {steps_per_s:9.0f} steps/s   {steps_per_s * dt_s:6.1f}x real time   "
+          f"{1e6 / steps_per_s:7.1f} us/step")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -80,7 +80,8 @@ def print_link_table() -> None:
 
 def _percentiles_ms(values_s: list[float]) -> str:
     ms = np.asarray(values_s) * 1000.0
-    return f"mean {ms.mean():6.3f}  p50 {np.percentile(ms, 50):6.3f}  p95 {np.percentile(ms, 95):6.3f}  max {ms.max():6.3f} ms"
+    return (f"mean {ms.mean():6.3f}  p50 {np.percentile(ms, 50):6.3f}  p95 {np.percentile(ms, 95):6.3f}  "
+            f"max {ms.max():6.3f} ms")
 
 
 def measure_link(name: str, url: str, emulator: EmulatorThread, requests: int) -> None:

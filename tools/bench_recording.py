@@ -60,7 +60,8 @@ def feed(recorder, *, boxes: int, sim_s: float, dt_s: float, rng: np.random.Gene
                 recorder.camera_frame(t_s, frame, centroids_px=[(320.0, 240.0)], outlines_px=[outline], labels=label)
                 recorder.vision_estimate(t_s, [(0.4501, 0.2002, 0.11)], [(0.45, 0.2, 0.11)])
             if k % (per_box // len(PHASES)) == 0 and k // per_box < boxes:
-                recorder.phase(t_s, PHASES[(k % per_box) // (per_box // len(PHASES)) % len(PHASES)], box=k // per_box + 1)
+                phase = PHASES[(k % per_box) // (per_box // len(PHASES)) % len(PHASES)]
+                recorder.phase(t_s, phase, box=k // per_box + 1)
         recorder.verdict(steps * dt_s, passed=True, summary=f"{boxes} boxes placed", report={"boxes_placed": boxes})
 
 
@@ -79,7 +80,8 @@ def main(argv: list[str] | None = None) -> int:
         feed(NullRecorder(), boxes=args.boxes, sim_s=args.sim_s, dt_s=dt_s, rng=np.random.default_rng(0))
         null_s = time.perf_counter() - start
         start = time.perf_counter()
-        feed(Recorder(path, scenario, seed=0), boxes=args.boxes, sim_s=args.sim_s, dt_s=dt_s, rng=np.random.default_rng(0))
+        feed(Recorder(path, scenario, seed=0), boxes=args.boxes, sim_s=args.sim_s, dt_s=dt_s,
+             rng=np.random.default_rng(0))
         wall_s = time.perf_counter() - start
         size_mb = path.stat().st_size / 1e6
         summary = summarize_recording(path)
@@ -88,7 +90,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"loop with null recorder:   {null_s:6.3f} s wall")
     print(f"loop with recorder:        {wall_s:6.3f} s wall  ({(wall_s - null_s) / steps * 1e6:.1f} us per step)")
     print(f"recorder share at RTF 15:  {(wall_s - null_s) / (args.sim_s / 15.0) * 100:.1f} % of the wall-time budget")
-    print(f"recording size:            {size_mb:6.2f} MB, {len(summary['entities'])} entities, {len(summary['events'])} events")
+    print(f"recording size:            {size_mb:6.2f} MB, {len(summary['entities'])} entities, "
+          f"{len(summary['events'])} events")
     print(f"j1 position samples:       {summary['entities']['plots/joint/j1/position_deg']}")
     print(f"robot joint transforms:    {summary['entities']['world/scara/joints/j1']} (scene rate)")
     print(f"box batches:               {summary['entities']['world/boxes']}")

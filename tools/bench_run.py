@@ -107,7 +107,8 @@ def main(argv: list[str] | None = None) -> int:
     report, clock, wall_s, cpu_s, size_mb = sorted(runs, key=lambda run: run[2])[len(runs) // 2]
     data = report.to_json()
     cycle = data["cycle_time_s"]
-    print(f"scenario {scenario.name}, seed {scenario.seed}: {report.boxes_placed}/{report.boxes_requested} boxes placed, "
+    print(f"scenario {scenario.name}, seed {scenario.seed}: "
+          f"{report.boxes_placed}/{report.boxes_requested} boxes placed, "
           f"stack {'valid' if report.stack_valid else 'INVALID'}, {len(report.faults)} fault(s)")
     print(f"cycle time:        mean {_s(cycle['mean'])}, max {_s(cycle['max'])}")
     if len(runs) > 1:

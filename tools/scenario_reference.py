@@ -116,7 +116,8 @@ def rows(model: type[BaseModel] = Scenario, prefix: str = "", instance: BaseMode
             nested += rows(sub, f"{key}.", value if isinstance(value, BaseModel) else None)
             continue
         description = (field.description or "").replace("|", "\\|")
-        own.append((key, _unit(name), "required" if required and instance is None else _shown(value), _range(field), description))
+        shown = "required" if required and instance is None else _shown(value)
+        own.append((key, _unit(name), shown, _range(field), description))
     return own + nested
 
 

@@ -16,6 +16,7 @@ Exit 0 when every picture is saved, 1 when the viewer cannot be started or fails
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import re
 import shutil
@@ -91,7 +92,7 @@ class HeadlessViewer:
         self._log = None
         self._client = None
 
-    def __enter__(self) -> "HeadlessViewer":
+    def __enter__(self) -> HeadlessViewer:
         port = _free_port()
         self._log = tempfile.TemporaryFile(mode="w+")
         command = [str(self.executable), "--headless", "--bind", "127.0.0.1", "--port", str(port),
@@ -217,10 +218,8 @@ def _viewer_executable(given: Path | None) -> Path:
 def _stop_group(process: subprocess.Popen) -> None:
     """SIGTERM to the viewer's process group (the launcher and the viewer), SIGKILL to what is left after a grace."""
     _signal_group(process.pid, signal.SIGTERM)
-    try:
+    with contextlib.suppress(subprocess.TimeoutExpired):
         process.wait(timeout=10.0)
-    except subprocess.TimeoutExpired:
-        pass
     deadline = time.monotonic() + 5.0
     while _signal_group(process.pid, 0) and time.monotonic() < deadline:
         time.sleep(_POLL_S)

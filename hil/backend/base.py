@@ -28,7 +28,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, cast, runtime_checkable
 
 import numpy as np
 
@@ -81,7 +81,7 @@ class PhaseResult:
     @property
     def max_tracking_error_mm_mrad(self) -> tuple[float, float, float, float]:
         """The largest error per axis for people: z in mm, j1..j3 in mrad."""
-        return tuple(float(v) * 1000.0 for v in self.max_tracking_error)
+        return cast("tuple[float, float, float, float]", tuple(float(v) * 1000.0 for v in self.max_tracking_error))
 
 
 @runtime_checkable

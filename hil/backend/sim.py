@@ -48,7 +48,7 @@ class SimBackend:
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, rng: np.random.Generator, *, gui: bool = False,
-                      feeder: bool = True) -> "SimBackend":
+                      feeder: bool = True) -> SimBackend:
         """A backend on a new world of the scenario."""
         return cls(World(scenario, rng, gui=gui, feeder=feeder))
 

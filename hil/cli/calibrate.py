@@ -8,6 +8,7 @@ errors are the fit residuals.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, get_args
 
@@ -79,7 +80,8 @@ def result_json(result: CalibrationResult, *, mean_mm: float, max_mm: float) -> 
     data = result.calibration.to_json()
     data |= {"test_points": result.errors.points, "errors_mm": result.errors.to_json()}
     data["compare"] = {
-        name: calibration.to_json() | {"errors_mm": errors.to_json()} for name, (calibration, errors) in result.compare.items()
+        name: calibration.to_json() | {"errors_mm": errors.to_json()}
+        for name, (calibration, errors) in result.compare.items()
     }
     data |= {
         "missed_test_boxes": result.missed_test_boxes,
@@ -115,7 +117,7 @@ def _coefficients_table(calibration: Calibration) -> Table:
     return table
 
 
-def _errors_table(rows: list[tuple[str, ErrorTable]], source: str) -> Table:
+def _errors_table(rows: Sequence[tuple[str, ErrorTable]], source: str) -> Table:
     table = Table(title=f"|error| in mm, {source}")
     for column in ("model", "X mean", "X max", "X std", "Y mean", "Y max", "Y std"):
         table.add_column(column, justify="right" if column != "model" else "left")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 
 from hil.cli.common import EXIT_NEGATIVE, EXIT_OK, add_json_option, finite_float, write_json
@@ -32,7 +34,7 @@ def run(args) -> int:
     x_m, y_m, tool_rad = forward(geometry, q)
     z_joint = None if args.z_mm is None else geometry.z_joint_for_tool_height(mm_to_m(args.z_mm))
     solution = IkSolution(
-        joints_rad=tuple(float(v) for v in q),
+        joints_rad=cast("tuple[float, float, float]", tuple(float(v) for v in q)),
         tool_rad=float(tool_rad),
         elbow="right" if q[1] < 0 else "left",
         margin_rad=float(margin_array(geometry, q)),

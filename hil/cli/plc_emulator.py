@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
+from typing import Literal
 
 from hil.cli.common import EXIT_OK, add_json_option, console, finite_float, write_json
 from hil.errors import ConfigError
@@ -35,7 +37,8 @@ def register(subparsers) -> None:
     parser.add_argument("--bytesize", type=int, choices=(7, 8), help="serial data bits (default 8)")
     parser.add_argument("--stopbits", type=int, choices=(1, 2), help="serial stop bits (default 1)")
     parser.add_argument("--station", type=int, default=1, help="serial station number (default 1; TCP answers any)")
-    parser.add_argument("--scan-ms", type=finite_float, default=1.0, help="PLC scan time for the heartbeat word (default 1)")
+    parser.add_argument("--scan-ms", type=finite_float, default=1.0,
+                        help="PLC scan time for the heartbeat word (default 1)")
     parser.add_argument("--vacuum-delay-ms", type=finite_float, default=50.0,
                         help="vacuum switch response after the valve switches (default 50)")
     parser.add_argument("--duration-s", type=finite_float, default=None, help="stop after this many seconds")
@@ -51,7 +54,8 @@ def _check(args) -> None:
         if not 0 <= args.port <= 65535:
             raise ConfigError(f"--port {args.port}: must be within 0..65535")
         if not args.allow_remote and not PlcUrl("tcp", args.host).is_loopback:
-            raise ConfigError(f"--host {args.host}: not a loopback address; pass --allow-remote to serve other machines")
+            raise ConfigError(f"--host {args.host}: not a loopback address; "
+                              "pass --allow-remote to serve other machines")
     if not 1 <= args.station <= 247:
         raise ConfigError(f"--station {args.station}: must be within 1..247")
     if args.baud is not None and not 300 <= args.baud <= 921600:
@@ -70,9 +74,10 @@ async def _serve(args, emulator: PlcEmulator) -> str:
             host, port = await emulator.start_tcp(args.host, args.port)
             where = f"Modbus TCP on {host}:{port} (any unit id)"
         else:
-            url = PlcUrl(args.framer or "rtu", args.serial, port=0, station=args.station, baud=args.baud or 115200,
+            framer: Literal["rtu", "ascii"] = args.framer or "rtu"  # argparse's choices
+            url = PlcUrl(framer, args.serial, port=0, station=args.station, baud=args.baud or 115200,
                          parity=args.parity or "N", bytesize=args.bytesize or 8, stopbits=args.stopbits or 1)
-            await emulator.start_serial(url.host, framer=url.scheme, baudrate=url.baud, bytesize=url.bytesize,
+            await emulator.start_serial(url.host, framer=framer, baudrate=url.baud, bytesize=url.bytesize,
                                         parity=url.parity, stopbits=url.stopbits)
             where = f"Modbus {url.scheme.upper()} on {url}"
     except RuntimeError:
@@ -96,10 +101,8 @@ def run(args) -> int:
     _check(args)
     emulator = PlcEmulator(station=args.station, scan_s=args.scan_ms / 1000.0,
                            vacuum_delay_s=args.vacuum_delay_ms / 1000.0)
-    try:
+    with contextlib.suppress(KeyboardInterrupt):
         asyncio.run(_serve(args, emulator))
-    except KeyboardInterrupt:
-        pass
     console.print("hil plc-emulator: stopped")
     machine = emulator.machine
     if machine is not None:

@@ -35,7 +35,8 @@ def register(subparsers) -> None:
     parser.add_argument("--boxes", type=int, default=None, metavar="N", help="place only the first N boxes")
     parser.add_argument("--no-blend", action="store_true", help="stop at every approach point")
     record = parser.add_mutually_exclusive_group()
-    record.add_argument("--save", type=output_file, default=None, metavar="PATH", help="recording path (default runs/TIME_NAME.rrd)")
+    record.add_argument("--save", type=output_file, default=None, metavar="PATH",
+                        help="recording path (default runs/TIME_NAME.rrd)")
     record.add_argument("--no-record", action="store_true", help="write no recording")
     parser.add_argument("--gui", action="store_true", help="show the pybullet window")
     parser.add_argument("--view", action="store_true", help="open the recording in the rerun viewer afterwards")
@@ -95,7 +96,8 @@ def print_report(data: dict) -> None:
         ("cycle time mean / max", f"{fmt(data['cycle_time_s']['mean'])} / {fmt(data['cycle_time_s']['max'])} s"),
         ("vision error X mean / max / std", f"{fmt(vx['mean'])} / {fmt(vx['max'])} / {fmt(vx['std'])} mm"),
         ("vision error Y mean / max / std", f"{fmt(vy['mean'])} / {fmt(vy['max'])} / {fmt(vy['std'])} mm"),
-        ("placement error mean / max", f"{fmt(data['placement_error_mm']['mean'])} / {fmt(data['placement_error_mm']['max'])} mm"),
+        ("placement error mean / max",
+         f"{fmt(data['placement_error_mm']['mean'])} / {fmt(data['placement_error_mm']['max'])} mm"),
         ("max tilt", fmt(data["max_tilt_deg"], " deg")),
         ("faults", str(len(data["faults"]))),
         ("simulated / wall time", f"{data['sim_time_s']:.1f} s / {data['wall_time_s']:.1f} s"),
@@ -117,7 +119,7 @@ def run(args) -> int:
     _check_hardware_allowed(args, scenario)
     feasibility = check_scenario(scenario, suggest=False)
     if not feasibility.feasible:
-        failing = [c.cell.index for c in feasibility.cells if c.violations] or ["shared poses"]
+        failing: list[int | str] = [c.cell.index for c in feasibility.cells if c.violations] or ["shared poses"]
         console.print(f"[red]refused[/red]: {scenario.name} has unreachable targets (cells {failing}); "
                       f"run `hil validate` for details. Nothing moved.")
         return EXIT_NEGATIVE

@@ -9,7 +9,14 @@ import numpy as np
 from rich.table import Table
 
 from hil.cli.common import (
-    EXIT_NEGATIVE, EXIT_OK, add_json_option, console, finite_float, round_deg, round_mm, write_json,
+    EXIT_NEGATIVE,
+    EXIT_OK,
+    add_json_option,
+    console,
+    finite_float,
+    round_deg,
+    round_mm,
+    write_json,
 )
 from hil.config import load_scenario
 from hil.errors import ConfigError
@@ -32,7 +39,8 @@ def register(subparsers) -> None:
     )
     parser.add_argument("scenario", help="scenario TOML file or bundled name (default, smoke, paper)")
     parser.add_argument(
-        "--settle-s", type=finite_float, metavar="S", help="settle window in seconds (default: the scenario's stack.settle_s)"
+        "--settle-s", type=finite_float, metavar="S",
+        help="settle window in seconds (default: the scenario's stack.settle_s)",
     )
     add_json_option(parser)
     parser.set_defaults(handler=run)
@@ -84,7 +92,8 @@ def _table(rows: list[dict]) -> Table:
     for column in ("#", "layer", "row", "col", "dx mm", "dy mm", "dz mm", "yaw °", "tilt °", "drift mm", "verdict"):
         table.add_column(column, justify="left" if column == "verdict" else "right")
     for row in rows:
-        verdict = "toppled" if row["toppled"] else "fallen" if row["fallen"] else "ok" if row["within_tolerance"] else "out"
+        verdict = ("toppled" if row["toppled"] else "fallen" if row["fallen"]
+                   else "ok" if row["within_tolerance"] else "out")
         table.add_row(
             *(str(row[k]) for k in ("index", "layer", "row", "col")),
             *(f"{e:+.3f}" for e in row["position_error_mm"]),

@@ -9,7 +9,15 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from hil.cli.common import (
-    EXIT_NEGATIVE, EXIT_OK, add_json_option, console, fail, finite_float, output_dir, output_file, write_json,
+    EXIT_NEGATIVE,
+    EXIT_OK,
+    add_json_option,
+    console,
+    fail,
+    finite_float,
+    output_dir,
+    output_file,
+    write_json,
 )
 from hil.config import load_scenario
 from hil.sweep import (

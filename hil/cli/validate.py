@@ -11,7 +11,6 @@ from hil.cli.common import EXIT_NEGATIVE, EXIT_OK, add_json_option, console, rou
 from hil.config import load_scenario
 from hil.planning.feasibility import CellCheck, FeasibilityReport, check_scenario
 
-
 _COLUMNS = (
     "#", "layer", "x mm", "y mm", "z mm", "tool °", "elbow", "θ1 °", "θ2 °", "θ3 °", "margin °", "violations"
 )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from hil.cli.common import EXIT_OK, add_json_option, console, fail, output_file, round_mm, write_json
 from hil.cli.kinematics_args import add_urdf_option, geometry_from_args
@@ -55,7 +56,7 @@ def run(args) -> int:
     geometry = geometry_from_args(args)
     points = sample_workspace(geometry, args.samples)
     stats = workspace_stats(geometry, points)
-    data = {
+    data: dict[str, Any] = {
         "samples": stats.samples,
         "max_reach_mm": round_mm(stats.max_reach_m, 3),
         "min_reach_mm": round_mm(stats.min_reach_m, 3),

@@ -10,6 +10,7 @@ The lowest part is the cup face, or the bottom of the carried box (one box heigh
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -76,7 +77,7 @@ def cell_obstacles(scenario: Scenario) -> CellObstacles:
     belt = Footprint((end_x + length / 2.0, float(mm_to_m(conveyor.pick_y_mm))), (length / 2.0, width / 2.0))
     pallet_footprint = Footprint(
         (float(mm_to_m(pallet.centre_x_mm)), float(mm_to_m(pallet.centre_y_mm))),
-        tuple(float(v) / 2.0 for v in mm_to_m(np.array(pallet.size_mm))),
+        cast("tuple[float, float]", tuple(float(v) / 2.0 for v in mm_to_m(np.array(pallet.size_mm)))),
         float(deg_to_rad(pallet.yaw_deg)),
     )
     return CellObstacles(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -135,7 +136,8 @@ def _cell_check(scenario: Scenario, geometry: ScaraGeometry, cell: Cell, grasp: 
     found += [f"pick: {v}" for v in grasp.pick.violations] + [f"place: {v}" for v in grasp.place.violations]
     required = deg_to_rad(scenario.robot.min_margin_deg)
     if not (grasp.pick.violations or grasp.place.violations) and grasp.margin_rad < required:
-        found.append(f"margin {rad_to_deg(grasp.margin_rad):.1f} deg < required {scenario.robot.min_margin_deg:.1f} deg")
+        found.append(f"margin {rad_to_deg(grasp.margin_rad):.1f} deg "
+                     f"< required {scenario.robot.min_margin_deg:.1f} deg")
     return CellCheck(cell=cell, grasp=grasp, violations=tuple(found))
 
 
@@ -147,7 +149,7 @@ def _grasps_at(
     yaws, elbows, pick_xy = grasp_yaws(scenario, box_yaw_rad), _elbows(scenario), nominal_pick_xy_m(scenario)
     pick_margins = margins_over_yaw(geometry, *pick_xy, yaws.pick_tool_rad, elbows)
     picks: dict[int, IkSolution] = {}
-    result: list[GraspChoice | str] = [_beyond_reach(geometry, xy) for xy in xy_m]
+    result: list[GraspChoice | str | None] = [_beyond_reach(geometry, xy) for xy in xy_m]
     todo = [i for i, found in enumerate(result) if found is None]
     for start in range(0, len(todo), _CELLS_PER_PASS):
         rows = todo[start : start + _CELLS_PER_PASS]
@@ -165,7 +167,7 @@ def _grasps_at(
             elbow = elbows[int(np.argmax(place_margins[:, row, best]))]
             place = solve(geometry, *xy_m[i], yaws.place_tool_rad[best], elbow)
             result[i] = GraspChoice(pick=picks[best], place=place)
-    return result
+    return cast("list[GraspChoice | str]", result)  # every None (within reach) was filled in above
 
 
 def _beyond_reach(geometry: ScaraGeometry, xy_m: tuple[float, float]) -> str | None:
@@ -249,6 +251,7 @@ def suggest_translation(
     reason = _unshiftable(scenario, checks, annulus, reach)
     if reason:
         return ShiftSuggestion(None, reason)
+    assert annulus is not None  # `_unshiftable` gives a reason when there is no annulus
     centre_m = _pallet_centre_m(scenario)
     offsets_m = _worst_first_offsets_m(checks, centre_m)
     coarse = _candidates(_SEARCH_RADIUS_M, _COARSE_STEP_M, centre=(0.0, 0.0))
@@ -305,7 +308,7 @@ def _worst_first_offsets_m(checks: tuple[CellCheck, ...], centre_m: np.ndarray) 
     margins: dict[tuple[float, float], float] = {}
     for c in checks:
         margins[c.cell.centre_m[:2]] = c.grasp.margin_rad if c.grasp else -np.inf
-    ordered = sorted(margins, key=margins.get)
+    ordered = sorted(margins, key=margins.__getitem__)
     return np.array(ordered) - centre_m
 
 

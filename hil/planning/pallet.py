@@ -31,7 +31,7 @@ def pallet_cells(scenario: Scenario, *, dx_m: float = 0.0, dy_m: float = 0.0) ->
     rotation = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
     centre = np.array([mm_to_m(pallet.centre_x_mm) + dx_m, mm_to_m(pallet.centre_y_mm) + dy_m])
     pitch = np.array([mm_to_m(pattern.pitch_x_mm), mm_to_m(pattern.pitch_y_mm)])
-    cells = []
+    cells: list[Cell] = []
     for layer in range(pattern.layers):
         for row in range(pattern.rows):
             for col in range(pattern.cols):

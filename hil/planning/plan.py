@@ -198,6 +198,7 @@ class MotionPlanner:
         return self._vertical(box, "retreat", start, above, carrying=False), self._return(box, above, None)
 
     def _return(self, box: int, start: AxisState | _Handover, next_pick: PickPose | None) -> PhaseProfile:
+        onward: AxisState | _Handover
         if next_pick is None:
             onward = self.home_state()
         elif box >= len(self.cells):
@@ -264,7 +265,8 @@ class MotionPlanner:
 
     def _place_target(self, cell: Cell) -> PlaceTarget:
         tool_deg = self.scenario.pallet.tool_yaw_deg
-        return PlaceTarget(cell.centre_m[:2], cell.box_yaw_rad, None if tool_deg is None else float(deg_to_rad(tool_deg)))
+        tool_yaw_rad = None if tool_deg is None else float(deg_to_rad(tool_deg))
+        return PlaceTarget(cell.centre_m[:2], cell.box_yaw_rad, tool_yaw_rad)
 
     def _choose_pick(self, box: int, from_q, pick: PickPose, cell: Cell) -> np.ndarray:
         try:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 from ruckig import Trajectory
@@ -30,7 +30,7 @@ PhaseName = Literal[
 ]
 # One box's phases in order; "retreat" (straight up from where the arm stopped) only precedes the
 # return home after a box was lost on the way.
-PHASE_NAMES: tuple[PhaseName, ...] = PhaseName.__args__[:-1]
+PHASE_NAMES: tuple[PhaseName, ...] = get_args(PhaseName)[:-1]
 DWELL_PHASES: tuple[PhaseName, ...] = ("grasp", "release")
 VERTICAL_PHASES: tuple[PhaseName, ...] = ("descend_pick", "lift_pick", "descend_place", "lift_place", "retreat")
 HORIZONTAL_PHASES: tuple[PhaseName, ...] = ("home_to_approach", "transfer", "return")
@@ -80,7 +80,7 @@ class AxisState:
     qdd: np.ndarray
 
     @classmethod
-    def at_rest(cls, q) -> "AxisState":
+    def at_rest(cls, q) -> AxisState:
         """A state standing still at `q`."""
         q = np.asarray(q, dtype=float)
         return cls(q=q, qd=np.zeros_like(q), qdd=np.zeros_like(q))

@@ -1,4 +1,7 @@
-"""Delta PLC: register map, pulse conversion, Modbus client, emulator and the PLC program (with hil/backend/plc.py, the only users of pymodbus)."""
+"""Delta PLC: register map, pulse conversion, Modbus client, emulator and the PLC program.
+
+With hil/backend/plc.py, the only users of pymodbus.
+"""
 
 import logging
 

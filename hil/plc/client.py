@@ -17,17 +17,20 @@ PLC URLs:
 
 from __future__ import annotations
 
+import contextlib
 import ipaddress
 import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, TypedDict, cast
 from urllib.parse import parse_qsl, urlsplit
 
+import numpy as np
 from pymodbus import FramerType
 from pymodbus.client import ModbusSerialClient, ModbusTcpClient
 from pymodbus.exceptions import ModbusException
+from pymodbus.pdu import ModbusPDU
 
 from hil.errors import ConfigError, HilError
 from hil.plc.pulses import SegmentTable
@@ -65,7 +68,7 @@ class PlcCommError(PlcError):
 class PlcRejected(PlcError):
     """The PLC refused a command (`result` says why)."""
 
-    def __init__(self, command: Command, result: CommandResult, status: "PlcStatus | None" = None):
+    def __init__(self, command: Command, result: CommandResult, status: PlcStatus | None = None):
         state = "" if status is None else (
             f" (fault {status.fault.name}, axes {', '.join(sorted({s.name for s in status.axis_states}))})")
         super().__init__(f"PLC refused {command.name}: {result.name}{state}")
@@ -84,7 +87,7 @@ class PlcNotHome(PlcError):
 class PlcFault(PlcError):
     """The PLC latched a fault (watchdog, E-stop, underrun, position mismatch)."""
 
-    def __init__(self, status: "PlcStatus"):
+    def __init__(self, status: PlcStatus):
         super().__init__(f"PLC fault {status.fault.name}; axes {', '.join(s.name for s in status.axis_states)}")
         self.status = status
 
@@ -95,7 +98,17 @@ class PlcFault(PlcError):
 # ---------------------------------------------------------------- URLs
 
 Scheme = Literal["tcp", "rtu", "ascii"]
-_SERIAL_DEFAULTS = {
+Parity = Literal["N", "E", "O"]
+
+
+class _SerialDefaults(TypedDict):
+    baud: int
+    parity: Parity
+    bytesize: int
+    stopbits: int
+
+
+_SERIAL_DEFAULTS: dict[str, _SerialDefaults] = {
     "rtu": {"baud": 115200, "parity": "E", "bytesize": 8, "stopbits": 1},
     "ascii": {"baud": 9600, "parity": "E", "bytesize": 7, "stopbits": 1},
 }
@@ -110,7 +123,7 @@ class PlcUrl:
     port: int = 502
     station: int = 1
     baud: int = 115200
-    parity: Literal["N", "E", "O"] = "E"
+    parity: Parity = "E"
     bytesize: int = 8
     stopbits: int = 1
 
@@ -145,6 +158,7 @@ def parse_plc_url(text: str) -> PlcUrl:
     scheme = parts.scheme.lower()
     if scheme not in ("tcp", "rtu", "ascii"):
         raise ConfigError(f"PLC URL {text!r}: scheme must be tcp://, rtu:// or ascii://")
+    scheme = cast(Scheme, scheme)
     query = dict(parse_qsl(parts.query, keep_blank_values=True))
     allowed = {"station"} | (set(_SERIAL_DEFAULTS["rtu"]) if scheme != "tcp" else set())
     unknown = sorted(set(query) - allowed)
@@ -167,7 +181,7 @@ def parse_plc_url(text: str) -> PlcUrl:
     if parity not in ("N", "E", "O"):
         raise ConfigError(f"PLC URL {text!r}: parity must be N, E or O (got {parity!r})")
     return PlcUrl(
-        scheme, device, port=0, station=max(station, 1), parity=parity,
+        scheme, device, port=0, station=max(station, 1), parity=cast(Parity, parity),
         baud=_int_key(text, query, "baud", defaults["baud"], 300, 921600),
         bytesize=_int_key(text, query, "bytesize", defaults["bytesize"], 7, 8),
         stopbits=_int_key(text, query, "stopbits", defaults["stopbits"], 1, 2),
@@ -214,7 +228,7 @@ class PlcStatus:
 
     @classmethod
     def from_words(cls, words: Sequence[int], *, read_at_s: float = 0.0,
-                   read_uncertainty_s: float = 0.0) -> "PlcStatus":
+                   read_uncertainty_s: float = 0.0) -> PlcStatus:
         """Decode the status block (STATUS_WORDS registers from D`STATUS_FIRST`) read at `read_at_s`."""
         def word(name: str, index: int = 0) -> int:
             return int(words[FIELDS[name].element(index) - STATUS_FIRST])
@@ -305,6 +319,7 @@ class PlcClient:
         #: When (monotonic, mid-request) the last command's words reached the PLC, ± half the request.
         self.command_at_s: float | None = None
         self.command_uncertainty_s = 0.0
+        self._modbus: ModbusSerialClient | ModbusTcpClient
         if self.url.serial:
             self._modbus = ModbusSerialClient(
                 self.url.host, framer=FramerType(self.url.scheme), baudrate=self.url.baud,
@@ -317,7 +332,8 @@ class PlcClient:
 
     # ------------------------------------------------------------ the one checked request
 
-    def _request(self, kind: str, function_code: int, address: int, count: int, call: Callable[[], object]):
+    def _request(self, kind: str, function_code: int, address: int, count: int,
+                 call: Callable[[], ModbusPDU]) -> ModbusPDU:
         if kind != "heartbeat":
             self._keep_alive()
         started = time.monotonic()
@@ -325,7 +341,8 @@ class PlcClient:
         try:
             response = call()
             if response.isError():
-                raise PlcCommError(f"{kind} at {address:#06x}: Modbus exception {getattr(response, 'exception_code', '?')}")
+                code = getattr(response, "exception_code", "?")
+                raise PlcCommError(f"{kind} at {address:#06x}: Modbus exception {code}")
             ok = True
             return response
         except ModbusException as exc:
@@ -340,10 +357,9 @@ class PlcClient:
         # Between any two requests of a long exchange (a table download, an acknowledgement
         # wait), so no exchange can starve the PLC's watchdog.
         if self.keepalive_s is not None and time.monotonic() - self._heartbeat_sent_s >= self.keepalive_s:
-            try:
+            # The request itself reports a broken link (and a stop is still attempted).
+            with contextlib.suppress(PlcCommError):
                 self.heartbeat()
-            except PlcCommError:
-                pass  # the request itself reports a broken link (and a stop is still attempted)
 
     def read_words(self, d: int, count: int, kind: str = "read") -> list[int]:
         """Read D`d`.., split into requests that never cross a seam or the Modbus limit."""
@@ -351,23 +367,23 @@ class PlcClient:
         for first, n in split_requests("D", d, count, MAX_READ_WORDS):
             address = d_address(first)
             response = self._request(kind, 3, address, n, lambda: self._modbus.read_holding_registers(
-                address, count=n, device_id=self.url.station))
+                address, count=n, device_id=self.url.station))  # noqa: B023 - called within this iteration
             if len(response.registers) != n:
                 raise PlcCommError(f"{kind} at {address:#06x}: {len(response.registers)} registers for {n}")
             words.extend(response.registers)
         return words
 
-    def write_words(self, d: int, values: Sequence[int], kind: str = "write") -> None:
+    def write_words(self, d: int, values: Sequence[int] | np.ndarray, kind: str = "write") -> None:
         """Write D`d`.. (FC06 for one word, FC16 otherwise), split like `read_words`."""
         values = [int(v) for v in values]
         for first, n in split_requests("D", d, len(values), MAX_WRITE_WORDS):
             address, chunk = d_address(first), values[first - d : first - d + n]
             if n == 1:
                 self._request(kind, 6, address, 1, lambda: self._modbus.write_register(
-                    address, chunk[0], device_id=self.url.station))
+                    address, chunk[0], device_id=self.url.station))  # noqa: B023 - called within this iteration
             else:
                 self._request(kind, 16, address, n, lambda: self._modbus.write_registers(
-                    address, chunk, device_id=self.url.station))
+                    address, chunk, device_id=self.url.station))  # noqa: B023 - called within this iteration
 
     # ------------------------------------------------------------ session
 
@@ -396,7 +412,7 @@ class PlcClient:
         """Close the link and leave the watchdog armed, so it trips: for a PC side that is going away uncleanly."""
         self._modbus.close()
 
-    def __enter__(self) -> "PlcClient":
+    def __enter__(self) -> PlcClient:
         self.connect()
         return self
 
@@ -427,7 +443,7 @@ class PlcClient:
     # ------------------------------------------------------------ commands
 
     def command(self, command: Command, *, arg: int = 0, count: int = 0, flags: int = 0,
-                positions: Sequence[int] = (0,) * AXES) -> PlcStatus:
+                positions: Sequence[int] | np.ndarray = (0,) * AXES) -> PlcStatus:
         """Send one command (sequence number last, one FC16) and wait for its acknowledgement."""
         self._seq = self._seq % 0xFFFF + 1
         words = [int(command), arg, count, flags, *int32_to_words(positions), self._seq]
@@ -466,7 +482,7 @@ class PlcClient:
         """Clear a latched fault."""
         return self.command(Command.RESET)
 
-    def set_position(self, counts: Sequence[int]) -> PlcStatus:
+    def set_position(self, counts: Sequence[int] | np.ndarray) -> PlcStatus:
         """Declare where the axes are (pulses); needs Disabled or Standstill."""
         return self.command(Command.SET_POSITION, positions=[int(c) for c in counts])
 

@@ -153,8 +153,8 @@ class _Phase:
     start_counts: np.ndarray
     started_s: float | None = None
     start_uncertainty_s: float = 0.0
-    first_chunk: "_Chunk | None" = None  # the chunk holding its first segments
-    last_chunk: "_Chunk | None" = None  # the chunk holding its final segments
+    first_chunk: _Chunk | None = None  # the chunk holding its first segments
+    last_chunk: _Chunk | None = None  # the chunk holding its final segments
 
     @property
     def duration_s(self) -> float:
@@ -215,7 +215,7 @@ class PlcAxisDriver:
         self.timing: LinkTiming | None = None
 
     @classmethod
-    def from_scenario(cls, client: PlcClient, scenario: Scenario, **options) -> "PlcAxisDriver":
+    def from_scenario(cls, client: PlcClient, scenario: Scenario, **options) -> PlcAxisDriver:
         """A driver with the scenario's motors, joint limits and backend timing (`options` override them)."""
         scale = PulseScale.from_motors(scenario.motors)
         backend = scenario.backend
@@ -450,6 +450,7 @@ class PlcAxisDriver:
         return True
 
     def _start(self, chunk: _Chunk) -> None:
+        assert chunk.bank is not None  # `_stage` picked its bank
         self._pending.popleft()
         self._next_bank = chunk.bank ^ 1
         queued_behind = bool(self._in_flight)

@@ -31,7 +31,7 @@ import sys
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import IO, Any, Literal
 
 import numpy as np
 from pymodbus import FramerType
@@ -619,24 +619,30 @@ class EmulatorProcess:
         self.transport = transport
         self.url = ""
         self.seen: dict = {}
-        self._process: subprocess.Popen | None = None
+        self._process: subprocess.Popen[str] | None = None
+        self._commands: IO[str] | None = None
+        self._answers: IO[str] | None = None
         self._lock = threading.Lock()
 
-    def start(self) -> "EmulatorProcess":
+    def start(self) -> EmulatorProcess:
         """Start the process and wait for its URL; returns self."""
         self._process = subprocess.Popen([sys.executable, "-m", "hil.plc.emulator", self.transport],  # noqa: S603
                                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-        self.url = self._process.stdout.readline().strip()
+        self._commands, self._answers = self._process.stdin, self._process.stdout
+        assert self._commands is not None and self._answers is not None  # both piped above
+        self.url = self._answers.readline().strip()
         if "://" not in self.url:
             self._process.kill()
             raise RuntimeError(f"the emulator process did not start (said {self.url!r})")
         return self
 
-    def _ask(self, op: str, **args):
+    def _ask(self, op: str, **args) -> Any:
+        if self._commands is None or self._answers is None:
+            raise RuntimeError("the emulator process is not started")
         with self._lock:
-            self._process.stdin.write(json.dumps({"op": op, **args}) + "\n")
-            self._process.stdin.flush()
-            return json.loads(self._process.stdout.readline())
+            self._commands.write(json.dumps({"op": op, **args}) + "\n")
+            self._commands.flush()
+            return json.loads(self._answers.readline())
 
     def set_input(self, name: Literal["vacuum_switch", "estop_ok"], value: bool | None) -> None:
         """Drive an input of the emulated PLC."""
@@ -660,13 +666,14 @@ class EmulatorProcess:
             return
         try:
             self.seen = self.observed()
-            self._process.stdin.close()
+            if self._commands is not None:
+                self._commands.close()
             self._process.wait(timeout=10)
         except (OSError, ValueError, subprocess.TimeoutExpired):
             self._process.kill()
             self._process.wait()
 
-    def __enter__(self) -> "EmulatorProcess":
+    def __enter__(self) -> EmulatorProcess:
         return self.start()
 
     def __exit__(self, *exc) -> None:

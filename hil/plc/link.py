@@ -108,7 +108,7 @@ class PlcLink:
         self.error: PlcError | None = None
         self.poll_s = settings.poll_s
 
-    def start(self) -> "PlcLink":
+    def start(self) -> PlcLink:
         """Start the link process and connect to the PLC; raises what connecting raised."""
         ours, theirs = socket.socketpair()
         self._process = subprocess.Popen(  # noqa: S603  (this interpreter, this package)
@@ -131,6 +131,7 @@ class PlcLink:
         if self.error is not None:
             raise self.error
         with self._lock:
+            assert self._conn is not None, "the link is closed"
             try:
                 self._conn.send((fn, args))
             except OSError:
@@ -165,6 +166,7 @@ class PlcLink:
         if self._process is not None and self._process.poll() is None:
             try:
                 with self._lock:
+                    assert self._conn is not None  # the process is still running
                     self._conn.send(None)
             except OSError:
                 pass
@@ -180,6 +182,7 @@ class PlcLink:
     def _receive_reply(self, timeout_s: float, what: str):
         """Read messages until the reply to the job just sent; reports on the way are kept."""
         deadline_s = time.monotonic() + timeout_s
+        assert self._conn is not None, "the link is closed"
         while True:
             left_s = deadline_s - time.monotonic()
             try:
@@ -333,6 +336,7 @@ class _LinkProcess:
 
     def _poll(self) -> None:
         refusal = None
+        status: PlcStatus | None
         try:
             status = self.driver.service()
         except PlcRejected as exc:

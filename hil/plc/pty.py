@@ -66,7 +66,7 @@ class PtyPair:
         for fd in (*self._masters, *self._slaves, self._wake_r, self._wake_w):
             os.close(fd)
 
-    def __enter__(self) -> "PtyPair":
+    def __enter__(self) -> PtyPair:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -41,12 +41,12 @@ class PulseScale:
     pulses_per_unit: tuple[float, float, float, float]
 
     @classmethod
-    def from_motors(cls, motors: MotorsConfig) -> "PulseScale":
+    def from_motors(cls, motors: MotorsConfig) -> PulseScale:
         """The scale from the scenario's `motors` section (steps/rev, gear ratios, Z screw lead)."""
         steps = motors.steps_per_rev
         z_per_m = steps / float(mm_to_m(motors.z.screw_lead_mm))
-        revolute = tuple(steps * axis.gear_ratio / (2.0 * math.pi) for axis in (motors.j1, motors.j2, motors.j3))
-        return cls((z_per_m, *revolute))
+        j1, j2, j3 = (steps * axis.gear_ratio / (2.0 * math.pi) for axis in (motors.j1, motors.j2, motors.j3))
+        return cls((z_per_m, j1, j2, j3))
 
     def counts(self, q) -> np.ndarray:
         """Joint positions (..., 4) in m / rad to absolute pulse counts (int64), rounded to nearest."""
@@ -148,17 +148,18 @@ class SegmentTable:
         return int32_to_words(pairs.reshape(-1))
 
     @classmethod
-    def from_words(cls, words, *, start_counts, segment_ms: int) -> "SegmentTable":
+    def from_words(cls, words, *, start_counts, segment_ms: int) -> SegmentTable:
         """Read back a table from PLC words (the inverse of `words`)."""
         values = words_to_int32(words).reshape(-1, AXES, 2)
         return cls(start_counts, values[..., 0], values[..., 1], segment_ms)
 
-    def chunks(self, capacity: int) -> tuple["SegmentTable", ...]:
+    def chunks(self, capacity: int) -> tuple[SegmentTable, ...]:
         """Split into consecutive tables of at most `capacity` segments, each starting where the last ends."""
         pieces, start = [], self.start_counts
         for first in range(0, self.n_segments, capacity):
             piece = SegmentTable(
-                start, self.counts[first : first + capacity], self.frequencies_hz[first : first + capacity], self.segment_ms
+                start, self.counts[first : first + capacity], self.frequencies_hz[first : first + capacity],
+                self.segment_ms,
             )
             pieces.append(piece)
             start = piece.end_counts

@@ -15,7 +15,7 @@ from __future__ import annotations
 import enum
 import re
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
 
@@ -90,12 +90,12 @@ class Operand:
     number: int
 
     @classmethod
-    def parse(cls, text: str) -> "Operand":
+    def parse(cls, text: str) -> Operand:
         """Read `D100`, `M1002`, `X17`; raises ValueError on anything else."""
         match = _OPERAND.match(text.strip().upper())
         if not match:
             raise ValueError(f"not a PLC operand: {text!r}")
-        device, digits = match.group(1), match.group(2)
+        device, digits = cast("Device", match.group(1)), match.group(2)  # the pattern matches only devices
         number = int(digits, 8) if area_of(device, 0).octal else int(digits)
         area_of(device, number)
         return cls(device, number)

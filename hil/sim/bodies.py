@@ -17,7 +17,7 @@ class Client:
     id: int
 
     @classmethod
-    def connect(cls, *, gui: bool = False) -> "Client":
+    def connect(cls, *, gui: bool = False) -> Client:
         """Start a physics server: headless DIRECT by default, a window with `gui=True`."""
         return cls(p.connect(p.GUI if gui else p.DIRECT))
 

@@ -21,7 +21,8 @@ class Box:
     @property
     def half_extents_m(self) -> tuple[float, float, float]:
         """Half the size along each box axis."""
-        return tuple(s / 2.0 for s in self.size_m)
+        x, y, z = self.size_m
+        return (x / 2.0, y / 2.0, z / 2.0)
 
 
 @dataclass(frozen=True)

@@ -186,9 +186,11 @@ def _free_pose(scenario: Scenario, camera: Camera, rng: np.random.Generator, pla
 def _add_box(client: Client, scenario: Scenario, rng: np.random.Generator, pose) -> PlacedBox:
     x, y, yaw = pose
     colour = scenario.boxes.colours[int(rng.integers(len(scenario.boxes.colours)))]
-    size = tuple(float(mm_to_m(s)) for s in scenario.boxes.size_mm)
+    sx, sy, sz = (float(mm_to_m(s)) for s in scenario.boxes.size_mm)
+    size = (sx, sy, sz)
     centre_z = belt_top_z_m(scenario) + size[2] / 2.0
-    rgba = (*(c / 255.0 for c in colour.rgb), 1.0)
+    r, g, b = colour.rgb
+    rgba = (r / 255.0, g / 255.0, b / 255.0, 1.0)
     body = create_box(client, size_m=size, mass_kg=0.0, rgba=rgba, position_m=(x, y, centre_z), yaw_rad=yaw)
     position, _ = p.getBasePositionAndOrientation(body, physicsClientId=client.id)
     top = (position[0], position[1], position[2] + size[2] / 2.0)

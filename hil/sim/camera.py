@@ -57,7 +57,8 @@ class Intrinsics:
 
 @dataclass(frozen=True)
 class Frame:
-    """One rendered image: RGB uint8 (H x W x 3) and pybullet's segmentation mask (body id per pixel, -1 for the floor)."""
+    """One rendered image: RGB uint8 (H x W x 3) and pybullet's segmentation mask (body id per pixel,
+    -1 for the floor)."""
 
     rgb: np.ndarray
     seg: np.ndarray

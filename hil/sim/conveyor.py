@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
+from typing import cast
 
 import numpy as np
 import pybullet as p
@@ -78,7 +79,8 @@ class Conveyor:
         )
         belt_length_m = self.length_m + _WRAP_M
         belt = p.createCollisionShape(
-            p.GEOM_BOX, halfExtents=(belt_length_m / 2.0, self.width_m / 2.0, _BELT_THICKNESS_M / 2.0), physicsClientId=cid
+            p.GEOM_BOX, halfExtents=(belt_length_m / 2.0, self.width_m / 2.0, _BELT_THICKNESS_M / 2.0),
+            physicsClientId=cid,
         )
         # The base frame sits on the belt's centre line at the end-stop face, at belt-top height;
         # at joint value q the belt covers x in [end - wrap + q, end + length + q], q in [0, wrap].
@@ -148,7 +150,8 @@ class Conveyor:
         return (self.end_x_m - _STOP_THICKNESS_M <= x <= self.end_x_m + self.length_m
                 and abs(y - self.pick_xy_m[1]) <= self.width_m / 2.0 and z >= self.top_z_m)
 
-    def bodies_on_belt(self, centre_xy_m: tuple[float, float], half_xy_m: tuple[float, float], height_m: float) -> set[int]:
+    def bodies_on_belt(self, centre_xy_m: tuple[float, float], half_xy_m: tuple[float, float],
+                       height_m: float) -> set[int]:
         """Bodies whose bounding boxes reach into a zone on the belt, up to `height_m` above it."""
         (x, y), (hx, hy) = centre_xy_m, half_xy_m
         found = p.getOverlappingObjects(
@@ -200,7 +203,7 @@ def plan_feed(scenario: Scenario, rng: np.random.Generator) -> tuple[FeedItem, .
             offset_y_m=float(offsets[i]),
             yaw_rad=float(yaws[i]),
             colour=names[int(picks[i])],
-            size_m=tuple(float(s) for s in sizes[i]),
+            size_m=cast("tuple[float, float, float]", tuple(float(s) for s in sizes[i])),
         )
         for i in range(n)
     )
@@ -251,7 +254,8 @@ class Feeder:
         """Make feed item `number` arrive turned and/or shifted across the belt (before it is spawned)."""
         plan = list(self._plan)
         item = plan[number - 1]
-        plan[number - 1] = replace(item, yaw_rad=item.yaw_rad + extra_yaw_rad, offset_y_m=item.offset_y_m + extra_offset_y_m)
+        plan[number - 1] = replace(item, yaw_rad=item.yaw_rad + extra_yaw_rad,
+                                   offset_y_m=item.offset_y_m + extra_offset_y_m)
         self._plan = tuple(plan)
 
     def drop(self, number: int) -> None:

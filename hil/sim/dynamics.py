@@ -11,6 +11,7 @@ box hangs on the tool axis.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import pybullet as p
@@ -34,10 +35,11 @@ class InverseDynamics:
         self._add_payload(self._loaded, payload_kg, payload_size_m)
 
     @classmethod
-    def for_scenario(cls, scenario: Scenario) -> "InverseDynamics":
+    def for_scenario(cls, scenario: Scenario) -> InverseDynamics:
         """The scenario's arm, box (as the payload) and gravity."""
         return cls(scenario.robot.urdf, payload_kg=scenario.boxes.mass_kg,
-                   payload_size_m=tuple(float(v) for v in mm_to_m(np.array(scenario.boxes.size_mm))),
+                   payload_size_m=cast("tuple[float, float, float]",
+                                       tuple(float(v) for v in mm_to_m(np.array(scenario.boxes.size_mm)))),
                    gravity_m_s2=scenario.physics.gravity_m_s2)
 
     def _load(self, urdf: Path) -> int:
@@ -71,7 +73,7 @@ class InverseDynamics:
         """Disconnect the model's physics client."""
         self._client.disconnect()
 
-    def __enter__(self) -> "InverseDynamics":
+    def __enter__(self) -> InverseDynamics:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -17,6 +17,8 @@ EventKind = Literal[
     "released",
     "grip_broken",
     "collision",
+    "box_missing",
+    "vacuum_leak",
 ]
 
 

@@ -63,7 +63,7 @@ class Robot:
         if max_forces is not None:
             self.max_forces = tuple(float(f) for f in max_forces)
 
-    def set_targets(self, q_m_rad: Sequence[float], qd_m_rad_s: Sequence[float] | None = None) -> None:
+    def set_targets(self, q_m_rad: Sequence[float] | np.ndarray, qd_m_rad_s: Sequence[float] | None = None) -> None:
         """Command joint positions (z m, j1..j3 rad) and velocities (m/s, rad/s; zero when omitted).
 
         After the next step the joints are at about `q + qd * dt` (see the module docstring)."""
@@ -80,7 +80,7 @@ class Robot:
             physicsClientId=self._client.id,
         )
 
-    def reset(self, q_m_rad: Sequence[float], qd_m_rad_s: Sequence[float] | None = None) -> None:
+    def reset(self, q_m_rad: Sequence[float] | np.ndarray, qd_m_rad_s: Sequence[float] | None = None) -> None:
         """Teleport the joints to a state and hold it there (targets set to the same state)."""
         velocities = [0.0] * 4 if qd_m_rad_s is None else list(qd_m_rad_s)
         for index, q, qd in zip(self.joint_indices, q_m_rad, velocities):

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -35,7 +36,7 @@ class StackTolerances:
     drift_m: float
 
     @classmethod
-    def from_config(cls, config: StackConfig) -> "StackTolerances":
+    def from_config(cls, config: StackConfig) -> StackTolerances:
         """The scenario's tolerances in SI."""
         return cls(
             position_m=float(mm_to_m(config.position_tol_mm)),
@@ -92,7 +93,7 @@ def box_metrics(placement: Placement, start: Pose, end: Pose, tolerances: StackT
     )
     return BoxMetrics(
         placement=placement,
-        position_error_m=tuple(float(e) for e in error),
+        position_error_m=cast("tuple[float, float, float]", tuple(float(e) for e in error)),
         yaw_error_rad=yaw,
         tilt_rad=end.tilt_rad,
         drift_m=drift,

@@ -45,7 +45,7 @@ class HoldingLimits:
     twist_n_m: float
 
     @classmethod
-    def from_config(cls, config: SuctionConfig) -> "HoldingLimits":
+    def from_config(cls, config: SuctionConfig) -> HoldingLimits:
         """Limits from the cup diameter, vacuum level, rubber friction and safety factor."""
         radius_m = float(mm_to_m(config.cup_diameter_mm)) / 2.0
         pull_n = config.vacuum_kpa * 1e3 * math.pi * radius_m**2 / config.safety_factor
@@ -67,7 +67,7 @@ class CupLoad:
     twist_n_m: float
 
     @classmethod
-    def from_wrench(cls, force_n, torque_n_m, cup_axis) -> "CupLoad":
+    def from_wrench(cls, force_n, torque_n_m, cup_axis) -> CupLoad:
         """Decompose a world-frame force/torque on the cup (about the face centre) along the unit cup axis."""
         # Plain floats: this runs every physics step while a box is held.
         normal = sum(f * a for f, a in zip(force_n, cup_axis))
@@ -256,6 +256,7 @@ class SuctionCup:
     def _detach(self) -> Box:
         cid = self._client.id
         box = self._held
+        assert box is not None  # only called while a box is held
         p.removeConstraint(self._constraint, physicsClientId=cid)
         p.setCollisionFilterPair(self._robot.body_id, box.body_id, self._robot.cup_link, -1, 1, physicsClientId=cid)
         self._held = None
@@ -276,7 +277,8 @@ class SuctionCup:
             self._events.emit(
                 "grip_broken",
                 f"box {box.number} lost: load {utilisation:.2f} x the holding limit (pull {load.pull_n:.2f} N, "
-                f"shear {load.shear_n:.2f} N, peel {load.peel_n_m * 1e3:.1f} N·mm, twist {load.twist_n_m * 1e3:.1f} N·mm)",
+                f"shear {load.shear_n:.2f} N, peel {load.peel_n_m * 1e3:.1f} N·mm, "
+                f"twist {load.twist_n_m * 1e3:.1f} N·mm)",
                 box=box.number,
                 force_n=math.hypot(*wrench[:3]),
             )

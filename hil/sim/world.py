@@ -11,6 +11,7 @@ Results are deterministic for a given scenario and seed.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
+from typing import cast
 
 import numpy as np
 import pybullet as p
@@ -18,9 +19,9 @@ import pybullet as p
 from hil.config import Scenario
 from hil.sim.bodies import Client, create_box
 from hil.sim.boxes import Box, BoxState
-from hil.sim.collisions import CollisionMonitor
 from hil.sim.camera import FLOOR_RGBA, Backdrop, Camera
-from hil.sim.conveyor import Conveyor, FeedItem, Feeder, check_feeder_fits, plan_feed
+from hil.sim.collisions import CollisionMonitor
+from hil.sim.conveyor import Conveyor, Feeder, FeedItem, check_feeder_fits, plan_feed
 from hil.sim.events import Event, EventLog
 from hil.sim.pose import Pose
 from hil.sim.resting import RestingBoxes
@@ -60,8 +61,10 @@ class World:
             self.pallet_id = self._build_pallet()
             self.robot = self._build_robot()
             self.conveyor = Conveyor(self.client, scenario, self._log)
-            self.suction = SuctionCup(self.client, self.robot, self._boxes, scenario.suction, self._log, lambda: self.time_s)
-            self.collisions = CollisionMonitor(self.client, self.robot, self.suction, self._boxes, self._log, self.name_of)
+            self.suction = SuctionCup(self.client, self.robot, self._boxes, scenario.suction, self._log,
+                                      lambda: self.time_s)
+            self.collisions = CollisionMonitor(self.client, self.robot, self.suction, self._boxes, self._log,
+                                               self.name_of)
             self.resting = RestingBoxes(self.client, self._boxes, scenario.physics, left_alone=self._keep_awake)
             self.feeder = self._build_feeder(rng) if feeder else None
             if gui:
@@ -134,7 +137,8 @@ class World:
 
     def _build_feeder(self, rng: np.random.Generator) -> Feeder:
         def spawn(item: FeedItem, pose: Pose) -> Box:
-            return self.add_box(pose.position_m, orientation_xyzw=pose.orientation_xyzw, colour=item.colour, size_m=item.size_m)
+            return self.add_box(pose.position_m, orientation_xyzw=pose.orientation_xyzw, colour=item.colour,
+                                size_m=item.size_m)
 
         return Feeder(
             plan_feed(self.scenario, rng),
@@ -163,7 +167,8 @@ class World:
         return self._steps
 
     def step(self, n: int = 1) -> None:
-        """Advance physics by `n` fixed steps; conveyor, feeder, cup, collision checks and resting boxes run after each."""
+        """Advance physics by `n` fixed steps; conveyor, feeder, cup, collision checks and resting boxes run
+        after each."""
         cid = self.client.id
         for _ in range(n):
             p.stepSimulation(physicsClientId=cid)
@@ -204,10 +209,12 @@ class World:
         chosen = config.colours[0] if colour is None else colours.get(colour)
         if chosen is None:
             raise ValueError(f"unknown box colour {colour!r}; the scenario has {', '.join(colours)}")
-        size = tuple(float(s) for s in (mm_to_m(np.asarray(config.size_mm)) if size_m is None else size_m))
+        size = cast("tuple[float, float, float]",
+                    tuple(float(s) for s in (mm_to_m(np.asarray(config.size_mm)) if size_m is None else size_m)))
         mass = 0.0 if fixed else config.mass_kg
+        r, g, b = chosen.rgb
         body = create_box(
-            self.client, size_m=size, mass_kg=mass, rgba=(*(c / 255.0 for c in chosen.rgb), 1.0),
+            self.client, size_m=size, mass_kg=mass, rgba=(r / 255.0, g / 255.0, b / 255.0, 1.0),
             position_m=tuple(position_m), yaw_rad=yaw_rad, friction=config.friction,
         )
         cid = self.client.id
@@ -256,11 +263,13 @@ class World:
                 self._sleep_disabled.add(box.body_id)
             p.changeDynamics(box.body_id, -1, activationState=state, physicsClientId=self.client.id)
             if not allowed:
-                p.changeDynamics(box.body_id, -1, activationState=p.ACTIVATION_STATE_WAKE_UP, physicsClientId=self.client.id)
+                p.changeDynamics(box.body_id, -1, activationState=p.ACTIVATION_STATE_WAKE_UP,
+                                 physicsClientId=self.client.id)
 
     def _keep_awake(self, box: Box, position_m) -> bool:
         """Boxes the resting rule leaves alone: held, sleep disabled, or on the belt (it drives them)."""
-        return box is self.suction.held_box or box.body_id in self._sleep_disabled or self.conveyor.over_belt(position_m)
+        return (box is self.suction.held_box or box.body_id in self._sleep_disabled
+                or self.conveyor.over_belt(position_m))
 
     # ------------------------------------------------------------ camera
 
@@ -302,7 +311,7 @@ class World:
         """Disconnect the physics client; safe to call twice."""
         self.client.disconnect()
 
-    def __enter__(self) -> "World":
+    def __enter__(self) -> World:
         return self
 
     def __exit__(self, *exc) -> None:

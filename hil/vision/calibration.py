@@ -98,7 +98,7 @@ class Calibration:
     plane_z_m: float | None = None
 
     @classmethod
-    def fit(cls, model: Model, pixels_px, world_mm, *, plane_z_m: float | None = None) -> "Calibration":
+    def fit(cls, model: Model, pixels_px, world_mm, *, plane_z_m: float | None = None) -> Calibration:
         """Fit the model to pixel/world-mm pairs; `plane_z_m` records the plane they lie on."""
         fitter = fit_quadratic if model == "quadratic" else fit_homography
         fitted = cls(model, fitter(pixels_px, world_mm), 0.0, plane_z_m)
@@ -131,7 +131,7 @@ class Calibration:
         return data
 
     @classmethod
-    def from_json(cls, data: dict) -> "Calibration":
+    def from_json(cls, data: dict) -> Calibration:
         """Inverse of `to_json`; raises KeyError/ValueError/TypeError on a malformed document."""
         model = data["model"]
         if model == "quadratic":
@@ -150,7 +150,7 @@ class Calibration:
         path.write_text(json.dumps(self.to_json(), indent=2) + "\n", encoding="utf-8")
 
     @classmethod
-    def load(cls, path: Path) -> "Calibration":
+    def load(cls, path: Path) -> Calibration:
         """Read a coefficients JSON written by `save`; a bad file raises ConfigError naming it."""
         try:
             return cls.from_json(json.loads(Path(path).read_text(encoding="utf-8")))

@@ -48,7 +48,7 @@ class ErrorTable:
     points: int
 
     @classmethod
-    def from_residuals(cls, residual_mm) -> "ErrorTable":
+    def from_residuals(cls, residual_mm) -> ErrorTable:
         """Statistics of the absolute residuals (N x 2, estimate minus truth, mm)."""
         absolute = np.abs(np.asarray(residual_mm, dtype=float))
         x, y = (AxisErrors(float(a.mean()), float(a.max()), float(a.std())) for a in absolute.T)
@@ -77,7 +77,7 @@ class CalibrationResult:
 
     calibration: Calibration
     errors: ErrorTable
-    compare: dict[str, tuple[Calibration, ErrorTable]] = field(default_factory=dict)
+    compare: dict[Model, tuple[Calibration, ErrorTable]] = field(default_factory=dict)
     missed_test_boxes: int = 0
 
     def meets(self, *, mean_mm: float, max_mm: float) -> bool:
@@ -134,7 +134,8 @@ def plate_calibration(scenario: Scenario, rng: np.random.Generator, *, rig: Came
         pairs, plate = _plate_pairs(scenario, rig or CameraRig(scenario.camera), client, rng)
     finally:
         client.disconnect()
-    return Calibration.fit(scenario.vision.calibration.model, pairs.pixels_px, pairs.world_mm, plane_z_m=plate.plane_z_m)
+    return Calibration.fit(scenario.vision.calibration.model, pairs.pixels_px, pairs.world_mm,
+                           plane_z_m=plate.plane_z_m)
 
 
 def scenario_calibration(scenario: Scenario, rng: np.random.Generator, *, rig: CameraRig | None = None) -> Calibration:
@@ -164,7 +165,7 @@ def plate_pairs(
     )
     if len(circles) != len(expected_px):
         raise CalibrationError(f"plate: found {len(circles)} circles, expected {len(expected_px)}")
-    spacing_px = np.linalg.norm(expected_px[1] - expected_px[0])
+    spacing_px = float(np.linalg.norm(expected_px[1] - expected_px[0]))
     found = np.array([c.centroid_px for c in circles])
     order = _pair_nearest(expected_px, found, gate_px=PAIRING_GATE_SHARE * spacing_px)
     if order is None:

@@ -74,7 +74,9 @@ class Imaging:
         )
         if not ok:
             raise RuntimeError("JPEG encoding failed")
-        return cv2.cvtColor(cv2.imdecode(encoded, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        decoded = cv2.imdecode(encoded, cv2.IMREAD_COLOR)
+        assert decoded is not None  # the bytes were just encoded
+        return cv2.cvtColor(decoded, cv2.COLOR_BGR2RGB)
 
     def apply(self, rgb: np.ndarray, rng: np.random.Generator, *, exposure_gain: float | None = None) -> np.ndarray:
         """The whole chain on an ideal rendered RGB frame; `exposure_gain` overrides the scenario's."""

@@ -38,7 +38,8 @@ class CameraRig:
             rgb = np.zeros_like(rgb)
         elif self.shift_u_px:
             rgb = _shifted(rgb, self.shift_u_px)
-        return self.imaging.apply(rgb, rng, exposure_gain=self.exposure_gain if exposure_gain is None else exposure_gain)
+        gain = self.exposure_gain if exposure_gain is None else exposure_gain
+        return self.imaging.apply(rgb, rng, exposure_gain=gain)
 
     def pixels_of(self, points_in_world_m) -> np.ndarray:
         """Where world points (N x 3, metres) appear in the captured (distorted) image: ground truth pixels."""
