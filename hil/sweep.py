@@ -7,16 +7,20 @@ and `seed` (`reproducer_toml` writes that scenario as a file that `hil run` read
 
 Engines: `local` (a process pool; workers are started fresh, never forked from a process that may
 hold a pybullet GUI) and `ray` (a local Ray instance on 127.0.0.1, or a cluster at an address).
+Each result records the node it ran on (the host name locally, the Ray node id on Ray), so the
+JSON shows how the runs were spread.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import socket
 import time
+from collections import Counter
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -34,6 +38,7 @@ _SEED_LIMIT = 2**31
 _SIGNIFICANT_DIGITS = 6
 
 ResultHook = Callable[["RunResult"], None]
+_LOOPBACK_HOSTS = ("127.0.0.1", "localhost")
 
 
 @dataclass(frozen=True)
@@ -45,7 +50,7 @@ class Perturbation:
     high: float
 
     @classmethod
-    def parse(cls, text: str) -> "Perturbation":
+    def parse(cls, text: str) -> Perturbation:
         """`KEY=LOW:HIGH` (e.g. `boxes.friction=0.4:0.8`); bad text raises `ConfigError`."""
         key, sep, bounds = text.partition("=")
         low_text, colon, high_text = bounds.partition(":")
@@ -167,7 +172,10 @@ def _sample(perturbation: Perturbation, rng: np.random.Generator, *, integer: bo
 
 @dataclass(frozen=True)
 class RunResult:
-    """What one run gave: verdict, failure kind and detail, per-box cycle times and placement errors."""
+    """What one run gave: verdict, failure kind and detail, per-box cycle times and placement errors.
+
+    `node` is where it ran: the host name on the local engine, the Ray node id on Ray.
+    """
 
     index: int
     seed: int
@@ -177,6 +185,7 @@ class RunResult:
     detail: str
     cycle_times_s: tuple[float, ...] = ()
     placement_errors_mm: tuple[float, ...] = ()
+    node: str = ""
 
 
 def run_spec(scenario: Scenario, spec: RunSpec) -> RunResult:
@@ -238,11 +247,11 @@ def execute_sweep(
 
 
 def _run_local(scenario: Scenario, specs: Sequence[RunSpec], *, workers: int, on_result: ResultHook) -> list[RunResult]:
-    results = []
+    results, host = [], socket.gethostname()
     # "spawn": a worker is a fresh interpreter, so no pybullet client or GUI is inherited.
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_quiet_stdout) as pool:
         for future in as_completed([pool.submit(run_spec, scenario, spec) for spec in specs]):
-            results.append(future.result())
+            results.append(replace(future.result(), node=host))
             on_result(results[-1])
     return results
 
@@ -252,25 +261,37 @@ def _quiet_stdout() -> None:
     os.dup2(2, 1)
 
 
+def run_spec_on_ray_node(scenario: Scenario, spec: RunSpec) -> RunResult:
+    """`run_spec` inside a Ray task, with the id of the Ray node that ran it."""
+    import ray
+
+    return replace(run_spec(scenario, spec), node=ray.get_runtime_context().get_node_id())
+
+
 def _run_on_ray(scenario: Scenario, specs: Sequence[RunSpec], *, workers: int, address: str | None,
                 on_result: ResultHook) -> list[RunResult]:
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no usage report leaves the machine
-    if not address:
+    if not address or address.rpartition(":")[0] in _LOOPBACK_HOSTS:
         # Ray reads this when first imported: "0" makes a single-machine instance use the loopback
-        # address for every server (on Linux it otherwise listens on all interfaces).
+        # address for every server (on Linux it otherwise listens on all interfaces), and keeps a
+        # driver of a cluster on this machine from finding its own address by routing to a public one.
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     try:
         import ray
     except ImportError:
         raise ConfigError("--engine ray: Ray is not installed (pip install 'scara-hil[ray]')") from None
     if address:
-        ray.init(address=address, log_to_driver=False, logging_level="ERROR")
+        try:
+            ray.init(address=address, log_to_driver=False, logging_level="ERROR")
+        except ConnectionError as exc:  # also Ray's AuthenticationError: a missing or wrong cluster token
+            raise ConfigError(f"--ray-address {address}: {exc}") from None
     else:
         ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
     try:
-        task = ray.remote(num_cpus=1, max_retries=0)(run_spec)
+        task = ray.remote(num_cpus=1, max_retries=0)(run_spec_on_ray_node)
         scenario_ref = ray.put(scenario)
-        waiting, running, results = list(specs), [], []
+        waiting, results = list(specs), []
+        running: list = []
         while waiting or running:
             # At most `workers` runs in flight, also on a bigger cluster.
             while waiting and len(running) < workers:
@@ -325,6 +346,7 @@ def aggregate(
             for r in results if not r.succeeded
         ],
         "engine": engine,
+        "runs_per_node": dict(sorted(Counter(r.node for r in results).items())),
         "wall_time_s": round(wall_time_s, 3),
     }
 

@@ -12,8 +12,8 @@ from hil.config import load_scenario
 from hil.runner import execute_run
 
 SWEEP = ("sweep", "smoke", "--runs", "4", "--workers", "2", "--seed", "11")
-# Everything but these is fixed by the seed.
-RUN_DEPENDENT = ("engine", "wall_time_s")
+# Everything but these is fixed by the seed (runs_per_node names the hosts or Ray nodes).
+RUN_DEPENDENT = ("engine", "runs_per_node", "wall_time_s")
 
 
 def _sweep(tmp_path, *args: str) -> tuple[int, dict]:
