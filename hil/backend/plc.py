@@ -1,11 +1,11 @@
 """`PlcBackend`: phase profiles executed by a Delta PLC's pulse outputs, with a pybullet twin as the plant.
 
-Each phase is sampled at the PLC's segment time and handed to the `PlcLink`, whose own thread
-talks to the PLC: heartbeat, status polls, segment downloads. This thread (the cell's) only
+Each phase is sampled at the PLC's segment time and handed to the `PlcLink`, whose own process
+talks to the PLC: heartbeat, status polls, segment downloads. This process (the cell's) only
 hands it phases and reads its stamped reports, so rendering, planning or physics here never
-delay a heartbeat. The phase that follows without a decision in between (`execute(..., then=)`)
-is downloaded while the current one runs: queued behind it for a blend, staged in the idle bank
-and started with one command otherwise.
+delay a heartbeat. The phases named as `then` are downloaded while the current one runs: a blend
+and the chain it runs into go to the PLC as one table; a phase after a rest is staged in the idle
+bank and started with one command.
 
 Each counter reading is judged against the plan at the time the PLC answered (the link's stamp),
 not at the time it is looked at, so a late look never reads as a following error. The twin's
@@ -101,8 +101,8 @@ class PlcBackend:
 
         Before anything moves, a PLC whose axes are referenced away from home is refused
         (`PlcNotHome`), and so is one with a fault latched (`PlcFault`) unless `reset_fault`.
-        `on_traffic` sees every Modbus request (kind, latency) for the recording; it is called on
-        the link's thread."""
+        `on_traffic` sees every Modbus request (kind, latency) for the recording; it is called in
+        this process, as the link's reports are read."""
         emulator: EmulatorProcess | None = None
         if url is None:
             emulator = EmulatorProcess("tcp").start()
@@ -368,7 +368,7 @@ class PlcBackend:
 
         The twin is the plant: it must live through every physics step the PLC's motion took, in
         order, with the valve switching when the PLC switched it. So it steps up to each reading's
-        time and then takes that reading's valve; a main thread that was busy for a second makes
+        time and then takes that reading's valve; a run that was busy for a second makes
         the twin run behind for a while, never skip."""
         backlog, self._backlog = self._backlog, []
         for report in backlog:

@@ -15,7 +15,7 @@ PC's clock: the command's arrival for an immediate start, the end of the chunk i
 behind for a chained one (the PLC starts it on that segment boundary).
 
 The driver is single-threaded: `service()` sends the heartbeat, polls the status, and feeds the
-next chunk. `hil.plc.link.PlcLink` calls it on its own thread at a fixed period; `run_phase`
+next chunk. `hil.plc.link.PlcLink` calls it in its own process at a fixed period; `run_phase`
 does the same inline for scripts. On a broken link it asks for a stop once, marks the positions
 unknown and raises; the PLC's watchdog stops the motors on its own if that request never arrives.
 """
