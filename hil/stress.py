@@ -63,7 +63,3 @@ def stalled_cell(seconds: float) -> Iterator[None]:
         yield
     finally:
         cell.detect, cell.MotionPlanner.plan_box = detect, plan_box  # type: ignore[method-assign]
-
-
-# Where the stress tests and the benchmark get their PLC: a process of its own, as a real PLC is.
-from hil.plc.emulator import EmulatorProcess  # noqa: E402,F401  (re-exported for the stress harness)

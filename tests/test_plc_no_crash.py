@@ -102,8 +102,8 @@ def test_ctrl_c_mid_run_stops_the_axes_and_leaves_a_complete_recording(tmp_path)
     import sys
     import time
 
+    from hil.plc.emulator import EmulatorProcess
     from hil.plc.registers import AxisState
-    from hil.stress import EmulatorProcess
 
     rrd = tmp_path / "interrupted.rrd"
     with EmulatorProcess("tcp") as plc:

@@ -14,9 +14,9 @@ import time
 
 import pytest
 
-from hil.plc.emulator import EmulatorThread
+from hil.plc.emulator import EmulatorProcess, EmulatorThread
 from hil.plc.registers import AxisState, Fault
-from hil.stress import EmulatorProcess, cpu_burners, stalled_cell
+from hil.stress import cpu_burners, stalled_cell
 
 WATCHDOG_MS = 500
 STALL_S = 1.5

@@ -27,12 +27,12 @@ from hil.backend.sim import SimBackend
 from hil.config import Scenario, load_scenario
 from hil.planning.plan import plan_scenario
 from hil.plc.client import PlcClient
-from hil.plc.emulator import EmulatorThread
+from hil.plc.emulator import EmulatorProcess, EmulatorThread
 from hil.plc.pty import PtyPair
 from hil.plc.pulses import segment_table
 from hil.plc.registers import BANKS, MAX_WRITE_WORDS, SEGMENT_WORDS, STATUS_WORDS
 from hil.runner import execute_run
-from hil.stress import EmulatorProcess, cpu_burners, stalled_cell
+from hil.stress import cpu_burners, stalled_cell
 
 SEGMENT_MS = 10
 # Heartbeat period of the measuring client: well inside the 2 s watchdog it arms.
