@@ -53,7 +53,7 @@ def test_smoke_on_the_embedded_emulator_is_fault_free_under_cpu_burners_and_cell
 _PC = """
 import sys, time
 import numpy as np
-from hil.backend.plc import _link_settings
+from hil.backend.plc import link_settings
 from hil.config import load_scenario
 from hil.planning.plan import MotionPlanner
 from hil.plc import link as ops
@@ -61,7 +61,7 @@ from hil.plc.pulses import segment_times_s
 
 if __name__ == "__main__":
     scenario = load_scenario("smoke")
-    link = ops.PlcLink(_link_settings(scenario, sys.argv[1], False, record_traffic=False)).start()
+    link = ops.PlcLink(link_settings(scenario, sys.argv[1], False, record_traffic=False)).start()
     status, segment_ms, poll_s, timing = link.call(ops.open_plc, False)
     home = MotionPlanner(scenario).home_state().q
     link.call(ops.declare_position, home)

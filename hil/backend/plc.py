@@ -30,14 +30,13 @@ import numpy as np
 from hil.backend.base import BackendError, JointState, PhaseResult, SampleHook, TrackingSample
 from hil.config import Scenario
 from hil.errors import PlanningError
-from hil.kinematics import load_geometry
 from hil.planning.profiles import PhaseProfile
 from hil.plc import link as ops
 from hil.plc.client import PlcCommError, PlcError, PlcNotHome, PlcStatus, Traffic, checked_plc_url
-from hil.plc.driver import PHASE_GRACE_S, START_TOLERANCE_COUNTS, LinkTiming
+from hil.plc.driver import PHASE_GRACE_S, START_TOLERANCE_COUNTS, LinkTiming, driver_settings
 from hil.plc.emulator import EmulatorProcess
 from hil.plc.link import LinkReport, LinkSettings, PlcLink
-from hil.plc.pulses import PulseScale, count_limits, segment_times_s
+from hil.plc.pulses import PulseScale, segment_times_s
 from hil.plc.registers import AXIS_NAMES, AxisState
 from hil.sim.world import World
 
@@ -109,7 +108,7 @@ class PlcBackend:
             url = emulator.url
         link = twin = None
         try:
-            settings = _link_settings(scenario, url, allow_hardware, record_traffic=on_traffic is not None)
+            settings = link_settings(scenario, url, allow_hardware, record_traffic=on_traffic is not None)
             link = PlcLink(settings, on_traffic=on_traffic).start()
             status, segment_ms, poll_s, timing = link.call(ops.open_plc, reset_fault)
             link.poll_s = poll_s
@@ -325,8 +324,6 @@ class PlcBackend:
             return self.link.call(fn, *args)
         except PlcCommError as exc:
             raise self._lost_link(exc) from None
-        except TimeoutError:
-            raise self._lost_link(PlcCommError("the PLC link stopped answering")) from None
         except PlcError as exc:
             raise BackendError(str(exc)) from None
 
@@ -448,16 +445,12 @@ def _nearest_in_window(phase: PhaseProfile, t_s: float, uncertainty_s: float, me
     return planned[nearest, np.arange(planned.shape[1])]
 
 
-def _link_settings(scenario: Scenario, url: str, allow_hardware: bool, *, record_traffic: bool) -> LinkSettings:
-    """The link's settings from the scenario's motors, joint limits and backend timing."""
-    scale = PulseScale.from_motors(scenario.motors)
-    backend = scenario.backend
-    return LinkSettings(
-        url=str(checked_plc_url(url, allow_hardware=allow_hardware)), allow_hardware=allow_hardware,
-        timeout_s=backend.response_timeout_ms / 1000.0, scale=scale, segment_ms=round(backend.segment_ms),
-        heartbeat_timeout_ms=round(backend.heartbeat_timeout_ms), poll_s=backend.poll_ms / 1000.0,
-        limits=count_limits(load_geometry(scenario.robot.urdf), scale), record_traffic=record_traffic,
-    )
+def link_settings(scenario: Scenario, url: str, allow_hardware: bool, *, record_traffic: bool) -> LinkSettings:
+    """The link's settings: the checked URL and the driver's settings from the scenario."""
+    scale, driver = driver_settings(scenario)
+    return LinkSettings(url=str(checked_plc_url(url, allow_hardware=allow_hardware)), allow_hardware=allow_hardware,
+                        timeout_s=scenario.backend.response_timeout_ms / 1000.0, scale=scale,
+                        record_traffic=record_traffic, **driver)
 
 
 def _check_at_home(scale: PulseScale, status: PlcStatus, home_q: np.ndarray) -> None:

@@ -186,6 +186,19 @@ class _Chunk:
                                   np.vstack([self.table.frequencies_hz, piece.frequencies_hz]), self.table.segment_ms)
 
 
+def driver_settings(scenario: Scenario) -> tuple[PulseScale, dict]:
+    """The pulse scale, and the driver's keyword settings, from the scenario's motors, joint limits and
+    backend timing."""
+    scale = PulseScale.from_motors(scenario.motors)
+    backend = scenario.backend
+    return scale, {
+        "segment_ms": round(backend.segment_ms),
+        "heartbeat_timeout_ms": round(backend.heartbeat_timeout_ms),
+        "poll_s": backend.poll_ms / 1000.0,
+        "limits": count_limits(load_geometry(scenario.robot.urdf), scale),
+    }
+
+
 class PlcAxisDriver:
     """Streams segment tables to the PLC mailbox and follows their execution."""
 
@@ -217,14 +230,7 @@ class PlcAxisDriver:
     @classmethod
     def from_scenario(cls, client: PlcClient, scenario: Scenario, **options) -> PlcAxisDriver:
         """A driver with the scenario's motors, joint limits and backend timing (`options` override them)."""
-        scale = PulseScale.from_motors(scenario.motors)
-        backend = scenario.backend
-        settings = {
-            "segment_ms": round(backend.segment_ms),
-            "heartbeat_timeout_ms": round(backend.heartbeat_timeout_ms),
-            "poll_s": backend.poll_ms / 1000.0,
-            "limits": count_limits(load_geometry(scenario.robot.urdf), scale),
-        }
+        scale, settings = driver_settings(scenario)
         return cls(client, scale, **{**settings, **options})
 
     # ------------------------------------------------------------ state
@@ -514,11 +520,6 @@ class PlcAxisDriver:
     def _trim_progress(self) -> None:
         while len(self._progress) > KEEP_PROGRESS + len(self._phases):
             del self._progress[min(self._progress)]
-
-    @property
-    def phase_started_s(self) -> float | None:
-        """When (driver clock) the oldest queued phase began on the PLC; None before (or with none queued)."""
-        return self._phases[0].started_s if self._phases else None
 
     @property
     def phase_done(self) -> bool:
