@@ -26,6 +26,7 @@ import numpy as np
 from hil.errors import PlanningError
 from hil.geometry import conveyor_geometry
 from hil.kinematics import ELBOWS, Elbow, ScaraGeometry, forward, inverse_array, joint_velocity
+from hil.planning.arch import TRAVEL_SLACK_M
 from hil.planning.follow import ACCEL_STEP_S, FOLLOW_SHARE, follow_over_path
 from hil.planning.grasp import PickPose, move_time_s
 from hil.planning.limits import AxisLimits
@@ -140,24 +141,31 @@ class TrackingPlanner(MotionPlanner):
         self.window_x_m = conveyor.window_x_m
         self._belt_y_m, self._belt_speed_m_s = conveyor.centre_y_m, conveyor.speed_m_s
         self._hover_z = self._z(self.obstacles.belt_clearance_z_m(carrying=False))
-        self._lift_z = self._z(self.obstacles.belt_clearance_z_m(carrying=True))
         self._grasp_z = self._z(self._heights.grasp_z_m)
         # The meeting hands over to the descent with Z already coming down (a blend), unless blending is off.
         self._hover_zd = float(self._handover_state(_Handover(np.zeros(3), self._hover_z, self._grasp_z), -1.0,
                                                     None).qd[0])
-        self._follow_z = self._follow_z_curves()
-        #: How long the arm follows a box: from the meeting to the end of the lift off the belt.
-        self._follow_s = sum(curve.duration_s for curve in self._follow_z)
-
-    def _follow_z_curves(self) -> tuple[AxisCurve, AxisCurve, AxisCurve]:
-        """Z while following a box: down from the hover height, the grasp dwell, and up to the carrying
-        clearance (handing over to the transfer at speed)."""
         descend = axis_curves(self._calculate(0, "descend_pick", [self._hover_z], [self._hover_zd], [self._grasp_z],
                                               [0.0]))[0]
-        lift_end = self._handover_state(_Handover(np.zeros(3), self._lift_z, self._grasp_z), 1.0, None)
-        lift = axis_curves(self._calculate(0, "lift_pick", [self._grasp_z], [0.0], [self._lift_z],
+        self._follow_z = (descend, hold(self._grasp_z, self.scenario.motion.grasp_dwell_s))
+        # The lift off the belt hands over to the transfer: an arch leg, whose rule checks the carried box against
+        # the belt surface and any box waiting upstream, needs the box's bottom only clear of the belt; a move
+        # without one needs it clear of the top of any box on the belt (`hil.planning.clearance`).
+        obstacles = self.obstacles
+        self._lifts = {
+            True: self._lift_curve(self.blocks.belt.top_z_m + obstacles.margin_m + obstacles.box_height_m
+                                   + TRAVEL_SLACK_M),
+            False: self._lift_curve(obstacles.belt_clearance_z_m(carrying=True)),
+        }
+        #: How long the arm follows a box at most: from the meeting to the end of the lift off the belt.
+        self._follow_s = sum(curve.duration_s for curve in self._follow_z) + self._lifts[False].duration_s
+
+    def _lift_curve(self, tool_z_m: float) -> AxisCurve:
+        """Z up from the grasp to tool height `tool_z_m`, handing over to the transfer at speed."""
+        lift_z = self._z(tool_z_m)
+        lift_end = self._handover_state(_Handover(np.zeros(3), lift_z, self._grasp_z), 1.0, None)
+        return axis_curves(self._calculate(0, "lift_pick", [self._grasp_z], [0.0], [lift_z],
                                            [float(lift_end.qd[0])]))[0]
-        return descend, hold(self._grasp_z, self.scenario.motion.grasp_dwell_s), lift
 
     def ready_state(self, box: int, from_q) -> AxisState:
         """Where the arm waits for box `box` when none is seen yet: at rest at the hover height above the
@@ -218,19 +226,24 @@ class TrackingPlanner(MotionPlanner):
         name: PhaseName = "home_to_approach" if from_rest else "return"
         latest_s = track.time_at_x(window_end_x) - self._follow_s
         intercept, meet_s = self._intercept(box, name, start, start_s, (enter_s, latest_s), track, tool_rad, elbow)
-        follow, grasp_s = self._follow_phases(box, track, meet_s, tool_rad, elbow)
-        lift = follow[-1]
-        lift_end_x = float(track.x_at(meet_s + self._follow_s))
-        grasp_q = follow[1].start.q[1:]
+        (descend, grasp), grasp_s = self._follow_phases(box, track, meet_s, tool_rad, elbow)
+        lift_s = grasp_s + grasp.duration_s
+        grasp_q = grasp.start.q[1:]
         pick = track.pick_at(grasp_s)
         place_q = self.configurations.place(box, grasp_q, pick, target)
         place = AxisState.at_rest([self._z(cell.top_z_m), *place_q])
         before, after = self.stack_top_z_m(box - 1), self.stack_top_z_m(box)
-        carry = self._arch_transfer(box, lift.end, place, pick) if self.tracking_arch else None
+        carry = None
+        if self.tracking_arch:
+            lift = self._lift(box, track, lift_s, tool_rad, elbow, arch=True)
+            carry = self._arch_transfer(box, lift.end, place, pick)
         if carry is None:
+            lift = self._lift(box, track, lift_s, tool_rad, elbow, arch=False)
             transfer = self._horizontal(box, "transfer", lift.end, self._place_entry(box, place_q), carrying=True,
                                         stack_top_z_m=before)
             carry = (transfer, self._vertical(box, "descend_place", transfer.end, place, carrying=True))
+        follow = (descend, grasp, lift)
+        lift_end_x = float(track.x_at(lift_s + lift.duration_s))
         motion = self.scenario.motion
         exit_ = _Handover(np.asarray(place_q), self._z(self.obstacles.stack_clearance_z_m(after, carrying=False)),
                           self._z(cell.top_z_m))
@@ -328,16 +341,17 @@ class TrackingPlanner(MotionPlanner):
     # ------------------------------------------------------------ the follow
 
     def _follow_phases(self, box: int, track: BeltTrack, meet_s: float, tool_rad: float,
-                       elbow: Elbow) -> tuple[tuple[PhaseProfile, PhaseProfile, PhaseProfile], float]:
-        """descend_pick, grasp and lift_pick over the moving box from `meet_s`; and when the grasp starts."""
-        descend, grasp, lift = self._follow_z
+                       elbow: Elbow) -> tuple[tuple[PhaseProfile, PhaseProfile], float]:
+        """descend_pick and grasp over the moving box from `meet_s`; and when the grasp starts."""
+        descend, grasp = self._follow_z
         grasp_s = meet_s + descend.duration_s
-        parts: tuple[tuple[PhaseName, AxisCurve, float, bool], ...] = (
-            ("descend_pick", descend, meet_s, False), ("grasp", grasp, grasp_s, False),
-            ("lift_pick", lift, grasp_s + grasp.duration_s, True))
-        phases = tuple(self._follow(box, name, track, t0_s, z, tool_rad, elbow, carrying)
-                       for name, z, t0_s, carrying in parts)
-        return (phases[0], phases[1], phases[2]), grasp_s
+        return (self._follow(box, "descend_pick", track, meet_s, descend, tool_rad, elbow, False),
+                self._follow(box, "grasp", track, grasp_s, grasp, tool_rad, elbow, False)), grasp_s
+
+    def _lift(self, box: int, track: BeltTrack, t0_s: float, tool_rad: float, elbow: Elbow, *,
+              arch: bool) -> PhaseProfile:
+        """lift_pick over the moving box from `t0_s`, up to where an arch transfer (`arch`) or a move takes over."""
+        return self._follow(box, "lift_pick", track, t0_s, self._lifts[arch], tool_rad, elbow, True)
 
     def _follow(self, box: int, name: PhaseName, track: BeltTrack, t0_s: float, z: AxisCurve, tool_rad: float,
                 elbow: Elbow, carrying: bool) -> PhaseProfile:
