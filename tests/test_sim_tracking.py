@@ -90,8 +90,9 @@ def test_unpicked_box_runs_off_the_belt_end_and_is_removed(tracking):
 
 
 def test_the_feeder_refills_the_belt_as_boxes_run_off(tracking):
-    scenario = tracking.with_updates({"boxes.count": 4, "conveyor.feeder.interval_s": 1.0,
-                                      "conveyor.feeder.spawn_distance_mm": 420.0, "conveyor.feeder.max_on_belt": 2})
+    scenario = tracking.with_updates({"boxes.count": 4, "conveyor.feeder.first_at_s": 0.0,
+                                      "conveyor.feeder.interval_s": 1.0, "conveyor.feeder.spawn_distance_mm": 420.0,
+                                      "conveyor.feeder.max_on_belt": 2})
     with World(scenario, np.random.default_rng(0)) as world:
         world.step_for(6.5)  # box 3 comes at 3 s, box 4 at 4 s, each as a box runs off; box 3 runs off at 6 s
         kinds = [e.kind for e in world.events]

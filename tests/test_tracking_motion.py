@@ -20,8 +20,8 @@ def planner() -> TrackingPlanner:
 
 @pytest.fixture(scope="module")
 def first_box(planner):
-    """Box 1 met from the ready pose, its box 60 mm upstream of the window's start at t = 0."""
-    track = BeltTrack(planner.window_x_m[0] + 0.06, 0.2, 0.0, 0.0, BELT_V_M_S)
+    """Box 1 met from the ready pose, its box 30 mm upstream of the window's start at t = 0."""
+    track = BeltTrack(planner.window_x_m[0] + 0.03, 0.2, 0.0, 0.0, BELT_V_M_S)
     start = planner.ready_state(1, planner.home_state().q[1:])
     return track, planner.plan_tracked(1, start, 0.0, track, from_rest=True)
 

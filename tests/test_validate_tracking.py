@@ -96,7 +96,8 @@ def test_follow_joint_speeds_are_infinite_at_a_singularity(geometry):
 
 
 def test_window_beyond_reach_fails_naming_pick_x_and_the_suggested_pick_x_passes(hil, tmp_path):
-    far = "[conveyor]\npick_x_mm = 560.0\n[conveyor.tracking]\ntrigger_x_mm = 760.0\n"
+    feeder = "[conveyor.feeder]\nspawn_distance_mm = 360.0\n"  # upstream of the trigger wherever the window is
+    far = "[conveyor]\npick_x_mm = 560.0\n[conveyor.tracking]\ntrigger_x_mm = 760.0\n" + feeder
     result = hil("validate", str(_tracking_file(tmp_path, far)), json=True)
     assert result.code == 1 and result.data["feasible"] is False
     # The cells are checked at the window's end, which is in reach: only the window fails.
@@ -106,7 +107,7 @@ def test_window_beyond_reach_fails_naming_pick_x_and_the_suggested_pick_x_passes
             "(700.0, 203.0) mm 633 mm from the J1 axis, beyond the 560 mm reach") in out
     pick_x = _suggested(result, r"move conveyor\.pick_x_mm to (-?\d+)")
     assert pick_x < 560.0
-    moved = f"[conveyor]\npick_x_mm = {pick_x}\n[conveyor.tracking]\ntrigger_x_mm = 760.0\n"
+    moved = f"[conveyor]\npick_x_mm = {pick_x}\n[conveyor.tracking]\ntrigger_x_mm = 760.0\n" + feeder
     assert hil("validate", str(_tracking_file(tmp_path, moved, "moved"))).code == 0
 
 

@@ -133,7 +133,8 @@ class TrackingPlanner(MotionPlanner):
 
     def __init__(self, scenario, *, blend: bool | None = None, rest_after_place: bool = False):
         super().__init__(scenario, blend=blend, arch=False)
-        #: The lift off the stack ends at rest (a real-time backend starts each meeting at a planned time).
+        #: The lift off the stack ends at rest unless the next meeting is planned with it (a real-time backend
+        #: starts each meeting at a planned belt count).
         self.rest_after_place = rest_after_place
         #: The transfer is an arch leg (`hil.planning.arch`) where it keeps clear.
         self.tracking_arch = self.blend and scenario.motion.arch
@@ -244,13 +245,10 @@ class TrackingPlanner(MotionPlanner):
             carry = (transfer, self._vertical(box, "descend_place", transfer.end, place, carrying=True))
         follow = (descend, grasp, lift)
         lift_end_x = float(track.x_at(lift_s + lift.duration_s))
-        motion = self.scenario.motion
-        exit_ = _Handover(np.asarray(place_q), self._z(self.obstacles.stack_clearance_z_m(after, carrying=False)),
-                          self._z(cell.top_z_m))
         phases = (
             intercept, *follow, *carry,
-            dwell(place.q, motion.release_dwell_s, box=box, name="release", carrying=False),
-            self._vertical(box, "lift_place", place, self._place_exit_state(exit_), carrying=False),
+            dwell(place.q, self.scenario.motion.release_dwell_s, box=box, name="release", carrying=False),
+            self._lift_off_stack(box, place, at_rest=self.rest_after_place),
         )
         rendezvous = Rendezvous(meet_s=meet_s, meet_x_m=float(track.x_at(meet_s)), lift_end_x_m=lift_end_x,
                                 belt_speed_m_s=abs(track.velocity_m_s))
@@ -270,11 +268,15 @@ class TrackingPlanner(MotionPlanner):
             return None
         return transfer, descend
 
-    def _place_exit_state(self, exit_: _Handover) -> AxisState:
-        """Where the lift off the stack ends: moving up into the next meeting, or at rest."""
-        if self.rest_after_place:
-            return AxisState.at_rest([exit_.z_m, *exit_.arm_q])
-        return self._handover_state(exit_, 1.0, None)
+    def _lift_off_stack(self, box: int, place: AxisState, *, at_rest: bool) -> PhaseProfile:
+        """lift_place of box `box` from `place` (at rest where it was released) up to the stack's clearance:
+        ending at rest, or moving up into the next meeting."""
+        clear_z = self._z(self.obstacles.stack_clearance_z_m(self.stack_top_z_m(box), carrying=False))
+        if at_rest:
+            end = AxisState.at_rest([clear_z, *place.q[1:]])
+        else:
+            end = self._handover_state(_Handover(np.asarray(place.q[1:]), clear_z, float(place.q[0])), 1.0, None)
+        return self._vertical(box, "lift_place", place, end, carrying=False)
 
     # ------------------------------------------------------------ the intercept
 
