@@ -15,6 +15,7 @@ from hil.backend.plc import PlcBackend
 from hil.backend.sim import SimBackend
 from hil.config import load_scenario
 from hil.planning.plan import plan_scenario
+from hil.planning.profiles import dwell
 from hil.plc import link
 from hil.plc.client import PlcClient, PlcRejected
 from hil.plc.emulator import EmulatorProcess, EmulatorThread
@@ -249,6 +250,41 @@ def test_plc_backend_starts_the_phase_when_the_twins_belt_reaches_the_count(burn
     # The counter runs at the belt's rate between the twin's corrections (`hil.backend.twin.BeltEncoderFeed`), so
     # the PLC starts within a few scans of belt travel of the target, far inside the 2 mm pick budget (40 counts).
     assert 0 <= _wrapped(start_count - raw_target) <= 40
+
+
+def test_a_phase_armed_with_the_one_before_it_starts_on_its_count_however_late_the_caller_comes():
+    """`execute(before, then=(phase,), next_start_at_count=n)` hands the start to the PLC: a caller that comes back
+    only after the count has passed finds the phase started on the count, not on its call."""
+    scenario = load_scenario("tracking")
+    twin = World(scenario, np.random.default_rng(0), feeder=False)
+    with EmulatorProcess("tcp") as emulator:
+        backend = PlcBackend.connect(scenario, twin, url=emulator.url, emulator=emulator)
+        try:
+            backend.wait(0.3)
+            phase = _phase_from_home()
+            before = dwell(phase.start.q, 0.2, box=1, name="release", carrying=False)
+            counts_per_s = scenario.conveyor.speed_mm_s * scenario.conveyor.encoder_counts_per_mm
+            target = backend.belt_count() + round(0.6 * counts_per_s)
+            first = backend.execute(before, then=(phase,), next_start_at_count=target)
+            _serve_until_count(backend, _wrapped(target + backend._belt_base) + round(0.2 * counts_per_s))
+            called_s = backend.time_s
+            result = backend.execute(phase, start_at_count=target)
+            start_count = backend.plc_status.start_count
+            raw_target = _wrapped(target + backend._belt_base)
+        finally:
+            backend.close()
+            twin.close()
+    assert first.completed and result.completed and result.fault is None
+    assert result.started_s < called_s  # started before the caller came back
+    assert 0 <= _wrapped(start_count - raw_target) <= 40  # on the count (as the start above: a few scans of belt)
+
+
+def _serve_until_count(backend, raw_count: int) -> None:
+    """A busy caller: it comes back once the PLC's belt counter is past `raw_count` (the link keeps the heartbeat)."""
+    deadline_s = time.monotonic() + EVENT_S
+    while _wrapped(backend.link.latest.status.belt_count - raw_count) < 0:
+        assert time.monotonic() < deadline_s, f"the belt count did not pass {raw_count} within {EVENT_S:.0f} s"
+        time.sleep(0.05)
 
 
 # ------------------------------------------------------------ the simulator

@@ -24,6 +24,10 @@ Contract, the same for every backend:
   count, `CellIO.belt_count`, reaches n; the arm holds still until then. The wait is not part of
   the phase: no tracking samples, no timeout; `PhaseResult.started_s` is when it started. Without
   it a phase starts at once, as before.
+- `execute(phase, then=(next, ...), next_start_at_count=n)` (`phase` ends at rest, `next` starts
+  from rest): `next` is to start when the belt count reaches n, as soon as `phase` has ended,
+  whenever the caller gets to it; execute it next with `start_at_count=n`. A real-time backend
+  hands the start to the PLC with `phase`, so the caller's latency at the boundary cannot make it late.
 - `wait(duration_s)` lets time pass with the arm holding still: physics steps in simulation, a
   heartbeat-keeping sleep against a PLC.
 Units: z in metres, j1..j3 in radians, times in seconds; joint order (z, j1, j2, j3).
@@ -113,13 +117,15 @@ class Backend(Protocol):
         """The measured joint state now."""
 
     def execute(self, phase: PhaseProfile, *, on_sample: SampleHook | None = None,
-                then: Sequence[PhaseProfile] = (), start_at_count: int | None = None) -> PhaseResult:
+                then: Sequence[PhaseProfile] = (), start_at_count: int | None = None,
+                next_start_at_count: int | None = None) -> PhaseResult:
         """Run one phase to its end; `on_sample` sees every control sample (and may call `stop`).
 
         `then` are the phases the caller executes next, in order, as far as known: a real-time
         backend prepares them while this one runs (a chain of blends must not wait for the caller).
         `start_at_count`: the phase starts when the belt encoder count, `CellIO.belt_count`, reaches
-        this; the arm holds still until then (a phase from rest only)."""
+        this; the arm holds still until then (a phase from rest only). `next_start_at_count`: the
+        first of `then` will be executed with this `start_at_count` (see the module's contract)."""
 
     def wait(self, duration_s: float) -> None:
         """Let time pass with the arm holding still."""

@@ -77,6 +77,7 @@ class PlcBackend:
         self._closed = False
         self._active: tuple[PhaseProfile, int] | None = None  # the running phase and its ticket
         self._ahead: list[tuple[PhaseProfile, int]] = []  # the phases given ahead, and their tickets
+        self._counted_ahead: tuple[int, int] | None = None  # (ticket, raw belt count) of one armed ahead
         self._last_ticket: int | None = None  # the phase executed last
         self._lead_after_s: dict[int | None, float] = {}  # by ticket: how far its segment grid runs past its end
         _skip_stale_reports(link, opened)
@@ -102,25 +103,15 @@ class PlcBackend:
             url = emulator.url
         link = None
         try:
-            settings = link_settings(scenario, url, allow_hardware, record_traffic=on_traffic is not None)
-            link = PlcLink(settings, on_traffic=on_traffic).start()
-            status, segment_ms, poll_s, timing = link.call(ops.open_plc, reset_fault)
-            link.poll_s = poll_s
-            home_q = twin.home_q()
-            if AxisState.DISABLED in status.axis_states:
-                link.call(ops.declare_position, home_q)
-            else:
-                _check_at_home(settings.scale, status, home_q)
+            link, segment_ms, timing = _open_link(scenario, twin, url, allow_hardware, reset_fault, on_traffic)
             backend = cls(link, twin, segment_ms=segment_ms, timing=timing, emulator=emulator)
-            backend._owned_emulator = owned
-            return backend
         except BaseException:
-            if link is not None:
-                link.reports(wait_s=2 * link.poll_s)  # the requests so far, into the recording
             for part in (link, owned):
                 if part is not None:
                     part.close()
             raise
+        backend._owned_emulator = owned
+        return backend
 
     # ------------------------------------------------------------ the Backend protocol
 
@@ -148,12 +139,15 @@ class PlcBackend:
         return JointState(q=q.copy(), qd=np.zeros(4), time_s=self.time_s, positions_known=known)
 
     def execute(self, phase: PhaseProfile, *, on_sample: SampleHook | None = None,
-                then: Sequence[PhaseProfile] = (), start_at_count: int | None = None) -> PhaseResult:
+                then: Sequence[PhaseProfile] = (), start_at_count: int | None = None,
+                next_start_at_count: int | None = None) -> PhaseResult:
         """Run one phase on the PLC and follow it with the twin; a PLC fault ends it as a result.
 
         `then`, the phases the caller will execute next, are downloaded while this one runs.
         `start_at_count` (a phase from rest): the PLC starts it when the belt count, in the frame of
-        `belt_count()`, reaches this; the arm holds still until then."""
+        `belt_count()`, reaches this; the arm holds still until then. `next_start_at_count`: the first
+        of `then` is armed now for that count, so the PLC starts it once this phase has ended and its
+        counter gets there, without a command at the boundary."""
         started_s = self.time_s
         if self._lost:
             raise BackendError("PLC link lost: positions unknown")
@@ -161,9 +155,10 @@ class PlcBackend:
         if self._fault is not None:
             return PhaseResult.of(phase, started_s, self.time_s, np.zeros(4), 0, self._fault)
         self._stop_requested = False
-        raw = None if start_at_count is None else _counts_since(start_at_count, -self._belt_base)
+        raw, next_raw = (None if count is None else _counts_since(count, -self._belt_base)
+                         for count in (start_at_count, next_start_at_count))
         try:
-            ticket = self._queue(phase, then, raw)
+            ticket = self._queue(phase, then, raw, next_raw)
         except PlanningError as exc:
             raise PlanningError(f"box {phase.box}, {phase.name}: {exc}") from None
         except PlcError as exc:
@@ -178,22 +173,26 @@ class PlcBackend:
         finally:
             self._active = None
 
-    def _queue(self, phase: PhaseProfile, then: Sequence[PhaseProfile], start_at_count: int | None) -> int:
+    def _queue(self, phase: PhaseProfile, then: Sequence[PhaseProfile], start_at_count: int | None,
+               next_start_at_count: int | None = None) -> int:
         """Arm `phase` on the link (the one given ahead, or a new one; at the PLC's raw belt count
-        `start_at_count`) and give `then` ahead; returns the ticket.
-
-        All in one call, so the link has a blend's whole chain before it starts the blend. Phases
-        given ahead before and named again keep their place; the others are dropped."""
+        `start_at_count`) and give `then` ahead, the first of them armed for `next_start_at_count` when
+        given; returns the ticket. All in one call, so the link has a blend's whole chain before it
+        starts the blend. Phases given ahead before and named again keep their place; the others are dropped."""
         ahead, self._ahead = self._ahead, []
         reused, dropped, fresh = _split_ahead(ahead, phase, then)
+        counted, self._counted_ahead = self._counted_ahead, None
+        start_at_count = _unless_armed_ahead(counted, reused, phase, start_at_count)
         lead_s = self._lead_after_s.get(reused[-1][1] if reused else self._last_ticket, 0.0)
         new, leads_after = _chain_tables(fresh, (phase, *then), self.segment_ms, lead_s)
         tickets = self.link.call(ops.queue_phases, [t for _, t in reused], [t for _, t in dropped], new,
-                                 start_at_count)
+                                 start_at_count, next_start_at_count)
         self._lead_after_s.update(zip(tickets, leads_after))
         placed = [*(t for _, t in reused), *tickets]
         self._lead_after_s = {t: self._lead_after_s[t] for t in placed if t in self._lead_after_s}
         self._ahead = list(zip(then, placed[1:]))
+        if next_start_at_count is not None and then:
+            self._counted_ahead = (placed[1], next_start_at_count)
         self._last_ticket = placed[0]
         return placed[0]
 
@@ -293,7 +292,7 @@ class PlcBackend:
     def stop(self) -> None:
         """Ask the PLC for a ramped stop; inside `execute` (from the sample hook) the phase ends once stopped."""
         self._stop_requested = True
-        self._ahead = []
+        self._ahead, self._counted_ahead = [], None
         if not self._lost:
             with contextlib.suppress(BackendError):  # the link is gone: the PLC's watchdog stops the axes
                 self._call(ops.stop)
@@ -399,6 +398,17 @@ def _split_ahead(ahead: list[tuple[PhaseProfile, int]], phase: PhaseProfile, the
     return ahead[:kept], ahead[kept:], list(zip((phase, *then)[kept:], armed[kept:]))
 
 
+def _unless_armed_ahead(counted: tuple[int, int] | None, reused: list[tuple[PhaseProfile, int]], phase: PhaseProfile,
+                        start_at_count: int | None) -> int | None:
+    """`start_at_count` for `phase`, or None when it was armed ahead for that count (`counted`: ticket and count
+    of the one armed with the phase before): it is not armed again, it may have started already."""
+    if counted is None or not reused or reused[0][1] != counted[0]:
+        return start_at_count
+    if start_at_count != counted[1]:
+        raise PlcError(f"{phase.name} was armed ahead for belt count {counted[1]}, not {start_at_count}")
+    return None
+
+
 def _waited_start(report: LinkReport | None, ticket: int, t0_s: float, called_s: float,
                   duration_s: float) -> tuple[float, float]:
     """A phase that waits for a belt count: when it started (backend time; the call's time until the PLC has
@@ -430,6 +440,29 @@ def _nearest_in_window(phase: PhaseProfile, t_s: float, uncertainty_s: float, me
     planned = phase.at_time(times)[0]  # (WINDOW_SAMPLES, 4)
     nearest = np.argmin(np.abs(planned - measured), axis=0)
     return planned[nearest, np.arange(planned.shape[1])]
+
+
+def _open_link(scenario: Scenario, twin: World, url: str, allow_hardware: bool, reset_fault: bool,
+               on_traffic: Callable[[Traffic], None] | None) -> tuple[PlcLink, int, LinkTiming | None]:
+    """The link to the PLC at `url`, opened and armed, the twin's home declared if the axes are not referenced
+    (a PLC referenced away from home refused); its segment time and link timing. Closed again on failure."""
+    link = None
+    try:
+        settings = link_settings(scenario, url, allow_hardware, record_traffic=on_traffic is not None)
+        link = PlcLink(settings, on_traffic=on_traffic).start()
+        status, segment_ms, poll_s, timing = link.call(ops.open_plc, reset_fault)
+        link.poll_s = poll_s
+        home_q = twin.home_q()
+        if AxisState.DISABLED in status.axis_states:
+            link.call(ops.declare_position, home_q)
+        else:
+            _check_at_home(settings.scale, status, home_q)
+        return link, segment_ms, timing
+    except BaseException:
+        if link is not None:
+            link.reports(wait_s=2 * link.poll_s)  # the requests so far, into the recording
+            link.close()
+        raise
 
 
 def link_settings(scenario: Scenario, url: str, allow_hardware: bool, *, record_traffic: bool) -> LinkSettings:

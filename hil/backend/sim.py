@@ -69,10 +69,12 @@ class SimBackend:
         return JointState(q=robot.joint_positions(), qd=robot.joint_velocities(), time_s=self.time_s)
 
     def execute(self, phase: PhaseProfile, *, on_sample: SampleHook | None = None,
-                then: Sequence[PhaseProfile] = (), start_at_count: int | None = None) -> PhaseResult:
+                then: Sequence[PhaseProfile] = (), start_at_count: int | None = None,
+                next_start_at_count: int | None = None) -> PhaseResult:
         """Step the physics along the phase and report the largest tracking error per axis.
 
-        `start_at_count`: first hold the arm still, step by step, until the belt count reaches it."""
+        `start_at_count`: first hold the arm still, step by step, until the belt count reaches it.
+        (`next_start_at_count` needs nothing here: simulated time stands still between phases.)"""
         self._check_start(phase)
         self._stop_requested = False
         if start_at_count is not None and not self._hold_until_count(start_at_count):

@@ -109,9 +109,10 @@ class CellActions:
             return None
 
     def _run_phase(self, phase: PhaseProfile, feed: int, *, then: tuple[PhaseProfile, ...] = (),
-                   start_at_count: int | None = None) -> CellState | None:
-        """Execute one phase with the sample hook watching (from the belt count `start_at_count` when given);
-        None when it went as planned, else the next state."""
+                   start_at_count: int | None = None, next_start_at_count: int | None = None) -> CellState | None:
+        """Execute one phase with the sample hook watching (from the belt count `start_at_count` when given; the
+        first of `then` to start on `next_start_at_count`, `Backend.execute`); None when it went as planned,
+        else the next state."""
         self._phase = phase
         cell = self._planner.cells[phase.box - 1]
         self.recording.phase(self.io.time_s, phase, feed, cell.index)
@@ -122,7 +123,8 @@ class CellActions:
             self._release(cell)
         flags = self._flags = _PhaseFlags(feed=feed)
         try:
-            result = self.backend.execute(phase, on_sample=self._on_sample, then=then, start_at_count=start_at_count)
+            result = self.backend.execute(phase, on_sample=self._on_sample, then=then, start_at_count=start_at_count,
+                                          next_start_at_count=next_start_at_count)
         except BackendError as exc:
             self.recording.phase_done(phase)
             return self._abort(feed, "plc_comm_loss", f"{exc}; the PLC watchdog stops the axes, re-home before "

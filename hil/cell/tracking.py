@@ -31,12 +31,13 @@ from hil.cell.actions import Scorer
 from hil.cell.camera import PICK_GATE_M, CameraModel, Finding, Frame, Imaged, Sighting, arm_in_view, frame_problem
 from hil.cell.io import CellIO
 from hil.cell.machine import BOX_TIMEOUT_S, CellRun, CellState, ProgressHook
-from hil.cell.motion import Trip
+from hil.cell.motion import Trip, lookahead
 from hil.config import Scenario
 from hil.errors import PlanningError, UnreachableError
 from hil.geometry import ConveyorGeometry
 from hil.kinematics import ScaraGeometry
 from hil.planning.grasp import PickPose
+from hil.planning.profiles import AxisState
 from hil.planning.tracking import BeltTrack, OutOfWindow, TrackedPlan, TrackingPlanner
 from hil.recording import NullRecorder, Recorder
 from hil.report import RunReport
@@ -61,6 +62,15 @@ class TrackedSighting(Sighting):
         """The box now: moved on by the encoder counts since the latch, riding at `velocity_m_s` along X."""
         x_now = self.pick.x_m - (count - self.latch_count) / counts_per_m
         return BeltTrack(x_now, self.pick.y_m, self.pick.box_yaw_rad, now_s, velocity_m_s)
+
+
+@dataclass(frozen=True)
+class _BeltReading:
+    """The plant time, the belt encoder's count and the belt's velocity along X, read together."""
+
+    time_s: float
+    count: int
+    velocity_m_s: float
 
 
 class BeltCamera:
@@ -126,6 +136,7 @@ class TrackingCellRun(CellRun):
         self._belt_camera = BeltCamera(scenario, io, camera, calibration, self._tracker.geometry, self._conveyor)
         self._queue: deque[TrackedSighting] = deque()  # boxes seen and not yet met
         self._tracked: TrackedPlan | None = None  # the box being picked
+        self._met: tuple[TrackedSighting, TrackedPlan] | None = None  # the next meeting, planned with the lift
         self._planned_speed_m_s = 0.0  # the belt speed its plan assumes
         self._where = "home"  # "home", "ready" (at rest above the window's start) or "stack" (just off it)
         self._belt_speeds_m_s: list[float] = []
@@ -156,43 +167,82 @@ class TrackingCellRun(CellRun):
         return self._wait_for_box()
 
     def _picking(self) -> CellState:
-        """Plan the meeting with the oldest box seen and run it down to the grasp; a box the window cannot
-        serve is written off."""
+        """Run the meeting planned with the lift off the stack, or plan one with the oldest box seen, down to the
+        grasp; a box the window cannot serve is written off."""
+        if self._met is not None:
+            (met, planned), self._met = self._met, None
+            return self._pick(met, planned, None)
         while self._queue:
             sighting = self._queue.popleft()
             plan, start_count = self._plan_tracked(sighting)
-            if plan is None:
-                continue
-            self._box, self._tracked = sighting, plan
-            self._phases = list(plan.plan.phases)
-            self._planned_speed_m_s = plan.rendezvous.belt_speed_m_s
-            self.recording.rendezvous(self.io.time_s, plan.rendezvous, sighting.pick.y_m, self._box_top_z_m,
-                                      feed=sighting.feed)
-            stopped = self._run_box_phases(through="grasp", start_at_count=start_count)
-            if stopped is not None:
-                return stopped
-            self._belt_speeds_m_s.append(abs(self.io.belt_speed_m_s()))
-            return CellState.CARRYING
+            if plan is not None:
+                return self._pick(sighting, plan, start_count)
         return self._after_motion()
+
+    def _pick(self, sighting: TrackedSighting, plan: TrackedPlan, start_count: int | None) -> CellState:
+        """Run the meeting with `sighting`'s box down to the grasp (from the belt count `start_count` when given)."""
+        self._box, self._tracked = sighting, plan
+        self._phases = list(plan.plan.phases)
+        self._planned_speed_m_s = plan.rendezvous.belt_speed_m_s
+        self.recording.rendezvous(self.io.time_s, plan.rendezvous, sighting.pick.y_m, self._box_top_z_m,
+                                  feed=sighting.feed)
+        stopped = self._run_box_phases(through="grasp", start_at_count=start_count)
+        if stopped is not None:
+            return stopped
+        self._belt_speeds_m_s.append(abs(self.io.belt_speed_m_s()))
+        return CellState.CARRYING
 
     def _carrying(self) -> CellState:
         """Lift off the belt (still following it) and carry the box over its slot."""
         return self._run_box_phases(through="transfer") or CellState.PLACING
 
     def _placing(self) -> CellState:
-        """Down onto the stack, release, and up to the stack's clearance."""
-        stopped = self._run_box_phases(through="lift_place")
+        """Down onto the stack, release, and up to the stack's clearance. On a real-time backend with the next box
+        already seen, its meeting is planned before the release (`_lift_into_meeting`)."""
+        stopped = self._run_box_phases(through="descend_place")
+        if stopped is None and self.backend.real_time and self._queue:
+            stopped = self._lift_into_meeting()
+        if stopped is None and self._phases:
+            stopped = self._run_box_phases(through="lift_place")
+            assert self._tracked is not None  # PLACING follows a tracked pick
+            self._at = self._tracked.plan.phases[-1].end
         if stopped is not None:
             return stopped
-        assert self._tracked is not None  # PLACING follows a tracked pick
-        self._at, self._where = self._tracked.plan.phases[-1].end, "stack"
+        self._where = "stack"
         self._on_progress(self._placed, self.scenario.boxes.count, self.io.time_s)
         return CellState.RETURNING
+
+    def _lift_into_meeting(self) -> CellState | None:
+        """On a real-time backend, with the box down on the stack and the next one seen: plan that box's meeting
+        from the lift off the stack, then release and lift. The lift is handed to the PLC with the release, to
+        start on the belt count `START_LEAD_S` plus the release's dwell after the planning (the PC's handing
+        over, valve command included, then the dwell), with the whole meeting downloaded behind it, and runs on
+        into the meeting without stopping; no command is needed at the boundary, so the PC's latency there
+        cannot make the meeting late. A box the window cannot serve is written off, and the lift ends at rest
+        as usual."""
+        release, _ = self._phases
+        sighting = self._queue.popleft()
+        lift = self._tracker.lift_off_stack(release.box, release.end, at_rest=False)
+        belt = self._belt_now()
+        start_count, start_s = self._start_lead(belt, release.duration_s)
+        plan = self._plan_meeting(sighting, release.box + 1, lift.end, start_s + lift.duration_s, belt,
+                                  from_rest=False)
+        if plan is None:
+            return None
+        assert self._box is not None  # PLACING follows a pick
+        feed, chain = self._box.feed, lookahead(lift, plan.plan.phases)
+        self._phases = []
+        stopped = self._run_phase(release, feed, then=(lift, *chain), next_start_at_count=start_count)
+        if stopped is None:
+            stopped = self._run_phase(lift, feed, then=chain, start_at_count=start_count)
+        if stopped is None:
+            self._at, self._met = lift.end, (sighting, plan)
+        return stopped
 
     def _returning(self) -> CellState:
         """The next box is met straight from the stack when one is seen; otherwise wait above the window, or
         go home when every box is through."""
-        if self._queue or self._arrivals.more:
+        if self._met is not None or self._queue or self._arrivals.more:
             return self._after_motion()
         return self._home()
 
@@ -204,8 +254,8 @@ class TrackingCellRun(CellRun):
         return state
 
     def _after_motion(self) -> CellState:
-        """Where to go once the arm is free: the next box seen, else wait for one, else done."""
-        if self._queue:
+        """Where to go once the arm is free: the next box met or seen, else wait for one, else done."""
+        if self._met is not None or self._queue:
             return CellState.PICKING
         return CellState.WAITING_FOR_BOX if self._arrivals.more else CellState.DONE
 
@@ -216,22 +266,37 @@ class TrackingCellRun(CellRun):
         start at (None: at once); no plan when the box is written off (out of the window, or no meeting could
         be planned). A real-time backend starts the meeting `START_LEAD_S` after it is planned, on the belt
         count the box is then at: the PLC itself starts it when its encoder count gets there."""
-        io, slot = self.io, self._placed + 1
-        count, velocity = io.belt_count(), io.belt_speed_m_s()
-        counts_per_m = self._conveyor.encoder_counts_per_m
-        track = sighting.track(io.time_s, count, velocity, counts_per_m)
-        start_count, start_s = None, io.time_s
-        if self.backend.real_time:
-            start_count = count + math.ceil(START_LEAD_S * abs(velocity) * counts_per_m)
-            start_s += (start_count - count) / (abs(velocity) * counts_per_m)
+        belt = self._belt_now()
+        start_count, start_s = self._start_lead(belt) if self.backend.real_time else (None, belt.time_s)
+        plan = self._plan_meeting(sighting, self._placed + 1, self._at, start_s, belt,
+                                  from_rest=self._where != "stack")
+        return plan, None if plan is None else start_count
+
+    def _belt_now(self) -> _BeltReading:
+        """The plant time, the belt count and the belt's velocity, read once: a meeting's start count and the
+        box's position must come from the same count."""
+        return _BeltReading(self.io.time_s, self.io.belt_count(), self.io.belt_speed_m_s())
+
+    def _start_lead(self, belt: _BeltReading, then_s: float = 0.0) -> tuple[int, float]:
+        """The belt count `START_LEAD_S` after `belt`, and `then_s` more (the arm is busy with what the PLC runs
+        after the PC's handing over), and the plant time the belt gets there."""
+        counts_per_s = abs(belt.velocity_m_s) * self._conveyor.encoder_counts_per_m
+        start_count = belt.count + math.ceil((START_LEAD_S + then_s) * counts_per_s)
+        return start_count, belt.time_s + (start_count - belt.count) / counts_per_s
+
+    def _plan_meeting(self, sighting: TrackedSighting, slot: int, start: AxisState, start_s: float,
+                      belt: _BeltReading, *, from_rest: bool) -> TrackedPlan | None:
+        """The plan meeting `sighting`'s box into pallet slot `slot` from `start` at plant time `start_s`, the box
+        where `belt` puts it; None when the box is written off (out of the window, or no meeting could be
+        planned)."""
+        track = sighting.track(belt.time_s, belt.count, belt.velocity_m_s, self._conveyor.encoder_counts_per_m)
         try:
-            return self._tracker.plan_tracked(slot, self._at, start_s, track,
-                                              from_rest=self._where != "stack"), start_count
+            return self._tracker.plan_tracked(slot, start, start_s, track, from_rest=from_rest)
         except OutOfWindow as exc:
             self._fault(sighting.feed, "box_missed", f"{exc}; box written off", recovery="skip")
         except (PlanningError, UnreachableError) as exc:  # the box runs off unpicked; the next may be fine
             self._fault(sighting.feed, "planning_error", f"{exc}; box written off", recovery="skip")
-        return None, None
+        return None
 
     def _to_ready(self) -> CellState | None:
         """Move to rest above the window's start."""

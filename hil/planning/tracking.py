@@ -248,7 +248,7 @@ class TrackingPlanner(MotionPlanner):
         phases = (
             intercept, *follow, *carry,
             dwell(place.q, self.scenario.motion.release_dwell_s, box=box, name="release", carrying=False),
-            self._lift_off_stack(box, place, at_rest=self.rest_after_place),
+            self.lift_off_stack(box, place, at_rest=self.rest_after_place),
         )
         rendezvous = Rendezvous(meet_s=meet_s, meet_x_m=float(track.x_at(meet_s)), lift_end_x_m=lift_end_x,
                                 belt_speed_m_s=abs(track.velocity_m_s))
@@ -268,7 +268,7 @@ class TrackingPlanner(MotionPlanner):
             return None
         return transfer, descend
 
-    def _lift_off_stack(self, box: int, place: AxisState, *, at_rest: bool) -> PhaseProfile:
+    def lift_off_stack(self, box: int, place: AxisState, *, at_rest: bool) -> PhaseProfile:
         """lift_place of box `box` from `place` (at rest where it was released) up to the stack's clearance:
         ending at rest, or moving up into the next meeting."""
         clear_z = self._z(self.obstacles.stack_clearance_z_m(self.stack_top_z_m(box), carrying=False))
