@@ -23,7 +23,7 @@ def watched(monkeypatch):
 
     execute = SimBackend.execute
 
-    def guarded_execute(self, phase, *, on_sample=None, then=(), start_at_count=None):
+    def guarded_execute(self, phase, *, on_sample=None, **given):
         def hook(sample):
             try:
                 on_sample(sample)
@@ -31,8 +31,7 @@ def watched(monkeypatch):
                 escaped.append(exc)
                 raise
 
-        return execute(self, phase, on_sample=None if on_sample is None else hook, then=then,
-                       start_at_count=start_at_count)
+        return execute(self, phase, on_sample=None if on_sample is None else hook, **given)
 
     monkeypatch.setattr(CellRun, "transition", recording_transition)
     monkeypatch.setattr(SimBackend, "execute", guarded_execute)
