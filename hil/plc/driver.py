@@ -203,10 +203,11 @@ class _Chunk:
     def date_from_behind(self) -> bool:
         """Take the start from the end of the chunk it was queued behind, once that one's start is known (then
         let go of it: no chain of every chunk of a run)."""
-        ahead = self.behind
         if self.started_s is not None:
             self.behind = None
-        if self.started_s is not None or ahead is None or ahead.started_s is None:
+            return False
+        ahead = self.behind
+        if ahead is None or ahead.started_s is None:
             return False
         self.behind = None
         self.started_s = ahead.started_s + ahead.table.duration_s
