@@ -52,7 +52,7 @@ def test_smoke_on_the_embedded_emulator_is_fault_free_under_cpu_burners_and_cell
 
 
 @pytest.mark.parametrize("transport", ["tcp", "rtu"])
-def test_a_plc_answering_later_than_two_reply_timeouts_is_late_not_lost(transport):
+def test_a_plc_answering_later_than_two_reply_timeouts_is_late_not_lost(transport, monkeypatch):
     """A request without a reply is sent again while the PLC's watchdog has time left: a PLC silent for 2.5
     reply timeouts (250 ms of the 500 ms watchdog) answers the next try. With the two tries of old it was lost."""
     timeout_s = 0.1
@@ -61,15 +61,23 @@ def test_a_plc_answering_later_than_two_reply_timeouts_is_late_not_lost(transpor
     with EmulatorProcess(transport) as plc, PlcClient(plc.url, timeout_s=timeout_s, retries=retries) as client:
         before = client.read_status()
         os.kill(plc.pid, signal.SIGSTOP)
-        waking = threading.Timer(0.25, os.kill, (plc.pid, signal.SIGCONT))
-        waking.start()
+        # The silence is timed from the request itself: a test thread starved before the request goes
+        # out (a busy machine) must not let the PLC wake first.
+        continued = []
+        waking = threading.Timer(0.25, lambda: (continued.append(time.monotonic()), os.kill(plc.pid, signal.SIGCONT)))
+        read = client._modbus.read_holding_registers
+
+        def frozen_read(*args, **kwargs):
+            waking.start()
+            return read(*args, **kwargs)
+
+        monkeypatch.setattr(client._modbus, "read_holding_registers", frozen_read)
         try:
-            started = time.monotonic()
             status = client.read_status()
-            waited_s = time.monotonic() - started
+            answered_s = time.monotonic()
         finally:
             waking.join()
-    assert waited_s >= 0.2  # it really waited out the silence
+    assert answered_s >= continued[0]  # the answer came after the silence, on a later try
     assert status.version == before.version and not status.faulted
 
 
