@@ -64,12 +64,15 @@ class MotionWatch:
 
 
 def lookahead(phase: PhaseProfile, upcoming: Iterable[PhaseProfile]) -> tuple[PhaseProfile, ...]:
-    """What to name as `then` when executing `phase`: after a blend, its whole chain up to the first phase
-    that ends at rest (a real-time backend starts none of it before all of it is there); after a
-    phase that ends at rest, just the next phase (downloaded ahead, started when executed)."""
+    """What to name as `then` when executing `phase`: the upcoming phases up to the first that ends at rest.
+
+    After a blend that is its whole chain (a real-time backend starts none of it before all of it is
+    there). After a phase ending at rest it is the next phase, downloaded ahead and started when executed,
+    with the chain it blends into when it is a blend: the next phase's table then ends on the chain's
+    segment grid instead of being cut at its end, which would slow the arm there on the PLC."""
     chain: list[PhaseProfile] = []
     for following in upcoming:
         chain.append(following)
-        if not phase.ends_moving or not following.ends_moving:
+        if not following.ends_moving:
             break
     return tuple(chain)
