@@ -1,4 +1,5 @@
-"""The PLC twin moves like the planned arm between counter reports, not in jerks from poll to poll."""
+"""The PLC twin moves like the planned arm between counter reports, not in jerks from poll to poll, and stands
+on the counters when the arm is at rest."""
 
 import numpy as np
 import pytest
@@ -6,6 +7,7 @@ import pytest
 from hil.backend.plc import PlcBackend
 from hil.cell.motion import lookahead
 from hil.planning.plan import plan_scenario
+from hil.plc.emulator import EmulatorProcess
 from hil.sim.world import World
 
 # 95th percentile of the twin's j2 and j3 acceleration during a transfer, as a multiple of the plan's
@@ -47,3 +49,32 @@ def test_twin_accelerates_like_the_plan_during_a_transfer(transfer_accelerations
     twin, planned = transfer_accelerations
     assert twin[1] <= MAX_ACCEL_RATIO * planned[1]  # j2
     assert twin[2] <= MAX_ACCEL_RATIO * planned[2]  # j3
+
+
+# The twin's joints off the PLC's counters when the valve opens on a box (rad, or m on Z): under half a pulse of
+# the finest axis. Converging by a share per reading, as in motion, left 0.1-0.3 mrad (0.1 mm on Z) at the seal
+# on an idle machine and 1-5 mrad of yaw on a busy one; the sealed cup then turned the box against the end stop
+# until the grip broke. Taking the whole offset at rest leaves a few microradians.
+SEAL_OFFSET_TOL_RAD = 5e-5
+
+
+@pytest.mark.parametrize("transport", ["tcp", "rtu"])
+def test_the_twin_stands_on_the_counters_when_the_valve_opens(default_scenario, transport):
+    """Readings of an arm at rest are dated by the counters standing still: the twin takes all of its offset
+    from them, so the cup seals where the PLC's arm is."""
+    scenario = default_scenario.with_updates({"boxes.count": 1})
+    phases = list(plan_scenario(scenario).boxes[0].phases)
+    at = [p.name for p in phases].index("grasp")
+    twin = World(scenario, np.random.default_rng(0), feeder=False)
+    with EmulatorProcess(transport) as plc:
+        backend = PlcBackend.connect(scenario, twin, url=plc.url)
+        try:
+            for index, phase in enumerate(phases[:at]):
+                backend.execute(phase, then=lookahead(phase, phases[index + 1:]))
+            backend.set_vacuum(True)
+            counters = backend.scale.joints(backend.link.latest.status.positions)
+            offset = np.abs(twin.robot.joint_positions() - counters)
+        finally:
+            backend.close()
+            twin.close()
+    assert offset.max() <= SEAL_OFFSET_TOL_RAD, offset

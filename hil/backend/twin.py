@@ -161,10 +161,20 @@ class TwinFollower:
         if planned is None:
             return start + (target - start) * fraction
         offset_start, offset_end = start - planned[0], target - planned[-1]
+        gain = self._offset_gain(planned, report)
+        return planned[1:-1] + offset_start + (offset_end - offset_start) * fraction * gain
+
+    @staticmethod
+    def _offset_gain(planned: np.ndarray, report: LinkReport) -> float:
+        """The share of its offset from the counters the twin takes toward `report` over `planned`."""
+        if (planned == planned[0]).all():
+            # The plan stands still up to the reading: the counters say where the arm is whenever they were
+            # read. All of the offset goes, so a cup about to seal stands where the PLC's arm is (an offset
+            # taken after the seal would push the box held against the end stop through the rigid seal).
+            return 1.0
         # A reading dated no better than this (a reply that came late, or after a retry) says where the arm was,
         # not when: correcting toward it would shake the twin's arm by the motion in that time.
-        gain = TWIN_OFFSET_GAIN if report.status.read_uncertainty_s <= UNDATED_READING_S else 0.0
-        return planned[1:-1] + offset_start + (offset_end - offset_start) * fraction * gain
+        return TWIN_OFFSET_GAIN if report.status.read_uncertainty_s <= UNDATED_READING_S else 0.0
 
     def _planned(self, times_s: np.ndarray) -> np.ndarray | None:
         """The planned joint positions at link-clock `times_s`, from the recent phases as the newest reading dates them
