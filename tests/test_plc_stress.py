@@ -12,6 +12,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
@@ -51,6 +52,23 @@ def test_smoke_on_the_embedded_emulator_is_fault_free_under_cpu_burners_and_cell
     _clean(result.data)
 
 
+def _freeze(pid: int, timeout_s: float = 5.0) -> None:
+    """Stop process `pid` and return once every thread of it has stopped. SIGSTOP wakes one thread, which
+    stops the others when it next runs: on a busy machine the emulator's server thread can answer a request
+    for milliseconds after the signal was sent."""
+    os.kill(pid, signal.SIGSTOP)
+    deadline_s = time.monotonic() + timeout_s
+    tasks = Path(f"/proc/{pid}/task")
+    while not all(_thread_state(task) == "T" for task in tasks.iterdir()):
+        assert time.monotonic() < deadline_s, f"process {pid} did not stop within {timeout_s} s"
+        time.sleep(0.001)
+
+
+def _thread_state(task: Path) -> str:
+    """The scheduler state letter of a thread (/proc/PID/task/TID/stat: after the parenthesised name)."""
+    return (task / "stat").read_text().rsplit(")", 1)[1].split()[0]
+
+
 @pytest.mark.parametrize("transport", ["tcp", "rtu"])
 def test_a_plc_answering_later_than_two_reply_timeouts_is_late_not_lost(transport, monkeypatch):
     """A request without a reply is sent again while the PLC's watchdog has time left: a PLC silent for 2.5
@@ -60,7 +78,7 @@ def test_a_plc_answering_later_than_two_reply_timeouts_is_late_not_lost(transpor
     assert (retries + 1) * timeout_s <= 0.8 * WATCHDOG_MS / 1000.0 + 1e-9
     with EmulatorProcess(transport) as plc, PlcClient(plc.url, timeout_s=timeout_s, retries=retries) as client:
         before = client.read_status()
-        os.kill(plc.pid, signal.SIGSTOP)
+        _freeze(plc.pid)
         # The silence is timed from the request itself: a test thread starved before the request goes
         # out (a busy machine) must not let the PLC wake first.
         continued = []
