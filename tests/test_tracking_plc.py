@@ -1,7 +1,8 @@
 """Conveyor tracking through the PLC mailbox: the embedded emulator counts the twin's belt encoder, and each
 meeting starts on the PLC's own encoder count."""
 
-from hil.stress import cpu_burners
+from hil.planning.tracking import TrackingPlanner
+from hil.stress import cpu_burners, spin
 
 BOXES = "3"
 # Half the 2 mm budget: the twin replays the PLC's counters to a tenth of that (a quarter of a millimetre idle or
@@ -31,3 +32,31 @@ def test_the_pick_on_the_embedded_emulator_holds_its_budget_under_cpu_burners(hi
         result = hil("run", "tracking", "--boxes", BOXES, "--backend", "plc", "--no-record", json=True)
     assert result.code == 0, result.data["faults"]
     _picked_moving(result.data)
+
+
+# Longer than the whole start lead (`cell.tracking.START_LEAD_S`, 0.3 s).
+MEETING_STALL_S = 0.5
+
+
+def test_a_meeting_planned_too_late_for_its_start_count_is_written_off_and_the_run_goes_on(hil, monkeypatch):
+    """A PC that stalls while it plans the meeting of box 2 (planned from the lift off box 1's slot) cannot hand
+    it over before its belt count: started late, it would come down where the box was. The box is written off
+    and box 3 is picked; before, the late meeting found no box to seal on and stopped the run."""
+    plan_tracked, calls = TrackingPlanner.plan_tracked, []
+
+    def stalled_from_the_stack(self, *args, from_rest: bool, **kwargs):
+        # The meetings planned from the lift off the stack for the PLC (its planner stops after each place;
+        # the dry run in simulation before it does not).
+        if not from_rest and self.rest_after_place:
+            calls.append(None)
+            if len(calls) == 1:
+                spin(MEETING_STALL_S)
+        return plan_tracked(self, *args, from_rest=from_rest, **kwargs)
+
+    monkeypatch.setattr(TrackingPlanner, "plan_tracked", stalled_from_the_stack)
+    result = hil("run", "tracking", "--boxes", BOXES, "--backend", "plc", "--no-record", json=True)
+    faults = result.data["faults"]
+    assert [(f["box"], f["kind"], f["recovery"]) for f in faults] == [(2, "box_missed", "skip")], faults
+    assert "start lead" in faults[0]["detail"]
+    assert result.data["boxes_placed"] == 2 and result.data["stack_valid"]
+    assert result.data["pick_error_mm"]["max"] <= PICK_ERROR_MM

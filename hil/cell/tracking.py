@@ -47,6 +47,9 @@ from hil.vision.detect import detect
 # On a real-time backend a meeting starts this long after it is planned (s), on the belt count the box is
 # then at: handing its phases to the PLC must fit in it (README "Conveyor tracking").
 START_LEAD_S = 0.3
+# Of that lead, what must be left once the meeting is planned (s): the valve command and the download of the
+# meeting's tables come after the planning. A PC slower than this loses the box, never the meeting's timing.
+HAND_OVER_S = 0.1
 # The phases during which the arm follows the box on the belt (the belt speed is watched).
 FOLLOW_PHASES = ("descend_pick", "grasp", "lift_pick")
 
@@ -227,7 +230,7 @@ class TrackingCellRun(CellRun):
         start_count, start_s = self._start_lead(belt, release.duration_s)
         plan = self._plan_meeting(sighting, release.box + 1, lift.end, start_s + lift.duration_s, belt,
                                   from_rest=False)
-        if plan is None:
+        if plan is None or not self._in_time(sighting, belt, start_count, release.duration_s):
             return None
         assert self._box is not None  # PLACING follows a pick
         feed, chain = self._box.feed, lookahead(lift, plan.plan.phases)
@@ -270,7 +273,9 @@ class TrackingCellRun(CellRun):
         start_count, start_s = self._start_lead(belt) if self.backend.real_time else (None, belt.time_s)
         plan = self._plan_meeting(sighting, self._placed + 1, self._at, start_s, belt,
                                   from_rest=self._where != "stack")
-        return plan, None if plan is None else start_count
+        if plan is None or (start_count is not None and not self._in_time(sighting, belt, start_count)):
+            return None, None
+        return plan, start_count
 
     def _belt_now(self) -> _BeltReading:
         """The plant time, the belt count and the belt's velocity, read once: a meeting's start count and the
@@ -283,6 +288,21 @@ class TrackingCellRun(CellRun):
         counts_per_s = abs(belt.velocity_m_s) * self._conveyor.encoder_counts_per_m
         start_count = belt.count + math.ceil((START_LEAD_S + then_s) * counts_per_s)
         return start_count, belt.time_s + (start_count - belt.count) / counts_per_s
+
+    def _in_time(self, sighting: TrackedSighting, planned_at: _BeltReading, start_count: int,
+                 then_s: float = 0.0) -> bool:
+        """True when, planned, the meeting starting on `start_count` (`then_s` after the PC's part ends) can still
+        be handed over: `HAND_OVER_S` of its lead left on the belt's own count. Otherwise the box is written off:
+        a meeting started late would come down where the box was."""
+        counts_per_s = abs(planned_at.velocity_m_s) * self._conveyor.encoder_counts_per_m
+        left_s = (start_count - self.io.belt_count()) / counts_per_s - then_s
+        if left_s >= HAND_OVER_S:
+            return True
+        took_s = (self.io.belt_count() - planned_at.count) / counts_per_s
+        self._fault(sighting.feed, "box_missed", f"the meeting took {took_s:.2f} s to plan, leaving "
+                    f"{max(left_s, 0.0):.2f} s of its {START_LEAD_S:.1f} s start lead to hand it over (needs "
+                    f"{HAND_OVER_S:.1f} s); box written off", recovery="skip")
+        return False
 
     def _plan_meeting(self, sighting: TrackedSighting, slot: int, start: AxisState, start_s: float,
                       belt: _BeltReading, *, from_rest: bool) -> TrackedPlan | None:
