@@ -295,10 +295,11 @@ class TrackingCellRun(CellRun):
         be handed over: `HAND_OVER_S` of its lead left on the belt's own count. Otherwise the box is written off:
         a meeting started late would come down where the box was."""
         counts_per_s = abs(planned_at.velocity_m_s) * self._conveyor.encoder_counts_per_m
-        left_s = (start_count - self.io.belt_count()) / counts_per_s - then_s
+        now = self.io.belt_count()
+        left_s = (start_count - now) / counts_per_s - then_s
         if left_s >= HAND_OVER_S:
             return True
-        took_s = (self.io.belt_count() - planned_at.count) / counts_per_s
+        took_s = (now - planned_at.count) / counts_per_s
         self._fault(sighting.feed, "box_missed", f"the meeting took {took_s:.2f} s to plan, leaving "
                     f"{max(left_s, 0.0):.2f} s of its {START_LEAD_S:.1f} s start lead to hand it over (needs "
                     f"{HAND_OVER_S:.1f} s); box written off", recovery="skip")
