@@ -276,10 +276,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {part:<12} {seconds:7.2f} s  {100.0 * seconds / wall_s:5.1f} %{calls}")
     print(f"physics floor:     {floor_s:7.2f} s  (the same scene stepped again without the cell; final boxes "
           f"within {offset_m * 1e3:.3g} mm of the run's)")
-    print(f"overhead:          {wall_s - floor_s:7.2f} s  = {100.0 * (wall_s - floor_s) / floor_s:.0f} % of the floor")
+    print(f"overhead:          {wall_s - floor_s:7.2f} s  = {_share(wall_s, floor_s)} of the floor")
     # On a shared machine the load differs between the run and its replay; CPU time is what each used.
     print(f"  in CPU time:     {cpu_s - floor_cpu_s:7.2f} s  = {100.0 * (cpu_s - floor_cpu_s) / floor_cpu_s:.0f} % of "
           f"the floor's {floor_cpu_s:.2f} s CPU (every thread of the run against the replay's one)")
+    physics_s = clock.seconds["physics"]
+    print(f"  against the run's physics: {wall_s - physics_s:.2f} s = {_share(wall_s, physics_s)} of the "
+          f"{physics_s:.2f} s its own steps took (timed through the same run, so a shared machine's load moves it "
+          "least)")
+    if len(runs) > 1:
+        print(f"  across the {len(runs)} runs: {_spread(_share_pc(r[2], r[5]) for r in runs)} % of the floor, "
+              f"{_spread(_share_pc(r[2], r[1].seconds['physics']) for r in runs)} % of the run's physics")
     print(f"machine reference: python {python_reference_mops():.2f} M loop iterations/s, "
           f"pybullet {pybullet_reference_steps_s(scenario):.0f} steps/s (the {scenario.name} stack awake)")
     return 0
@@ -299,6 +306,20 @@ def _timed_run(scenario, *, record: bool, out: Path | None):
     clock.seconds["other"] = wall_s - sum(clock.seconds[p] for p in PARTS if p != "other")
     floor_s, floor_cpu_s, offset_m = physics_floor(scenario, journal)
     return report, clock, wall_s, cpu_s, size_mb, floor_s, floor_cpu_s, offset_m
+
+
+def _share_pc(total_s: float, base_s: float) -> float:
+    """How much `total_s` exceeds `base_s`, in % of `base_s`."""
+    return 100.0 * (total_s - base_s) / base_s
+
+
+def _share(total_s: float, base_s: float) -> str:
+    return f"{_share_pc(total_s, base_s):.0f} %"
+
+
+def _spread(values) -> str:
+    values = sorted(values)
+    return f"{values[0]:.0f}–{values[-1]:.0f}"
 
 
 def _s(value: float | None) -> str:
