@@ -5,9 +5,15 @@ import numpy as np
 import pytest
 
 from hil.backend.plc import PlcBackend
+from hil.backend.twin import TwinFollower
 from hil.cell.motion import lookahead
 from hil.planning.plan import plan_scenario
+from hil.plc.client import PlcStatus
+from hil.plc.driver import PhaseProgress
 from hil.plc.emulator import EmulatorProcess
+from hil.plc.link import LinkReport
+from hil.plc.pulses import PulseScale
+from hil.plc.registers import AxisState, CommandResult, Fault, IoBit
 from hil.sim.world import World
 
 # 95th percentile of the twin's j2 and j3 acceleration during a transfer, as a multiple of the plan's
@@ -78,3 +84,45 @@ def test_the_twin_stands_on_the_counters_when_the_valve_opens(default_scenario, 
             backend.close()
             twin.close()
     assert offset.max() <= SEAL_OFFSET_TOL_RAD, offset
+
+
+# A blend's table cut at its end runs a segment (10 ms) longer on the PLC than its plan: the next phase is dated
+# to start up to that much after the blend's planned end.
+CUT_GAP_S = 0.008
+# The twin off the plan while it replays one reading (rad, or m on Z): the drives' lag. Heading straight for the
+# reading instead puts it centimetres and a tenth of a radian off the S-curve of an 0.8 s move.
+FOLLOW_TOL = 1e-3
+
+
+def test_the_twin_holds_a_cut_blend_end_until_the_next_phase_is_dated_to_start(default_scenario):
+    """A phase ending moving whose successor is dated to start a little after its planned end (its table was cut)
+    holds its end for that gap, as the PLC does, so the twin goes on along the plan: before, the gap left no plan
+    for the reading and the twin went to it in a straight line, from wherever it stood."""
+    scenario = default_scenario.with_updates({"boxes.count": 1})
+    approach, descend = plan_scenario(scenario).boxes[0].phases[:2]
+    assert approach.ends_moving and not descend.ends_moving
+    twin = World(scenario, np.random.default_rng(0), feeder=False)
+    try:
+        scale, t0_s = PulseScale.from_motors(scenario.motors), twin.time_s
+        follower = TwinFollower(twin, scale, link_t0_s=0.0, start_q=approach.start.q)
+        follower.ran([(approach, 1), (descend, 2)])
+        descend_s = approach.duration_s + CUT_GAP_S
+        read_s = descend_s + descend.duration_s / 2
+        counters = scale.counts(descend.at_time(read_s - descend_s)[0])
+        status = PlcStatus(version=0, plc_heartbeat=0, fault=Fault.NONE, ack_seq=0, done_seq=0,
+                           cmd_result=CommandResult.ACCEPTED, running_seq=0, segment_index=0, io=IoBit(0),
+                           queued_seq=0, positions=tuple(int(c) for c in counters),
+                           axis_states=(AxisState.DISCRETE_MOTION,) * 4, axis_errors=(Fault.NONE,) * 4,
+                           read_at_s=read_s, read_uncertainty_s=0.001)
+        follower.note([LinkReport(status, {1: PhaseProgress(0.0, True), 2: PhaseProgress(descend_s, False)})])
+        seen: list[tuple[float, np.ndarray]] = []
+        twin.add_step_hook(lambda: seen.append((twin.time_s - t0_s, twin.robot.joint_positions().copy())))
+        follower.follow()
+    finally:
+        twin.close()
+    times_s = np.array([t for t, _ in seen])
+    planned = np.where((times_s <= descend_s)[:, None], approach.at_time(times_s)[0],
+                       descend.at_time(times_s - descend_s)[0])
+    off = np.abs(np.array([q for _, q in seen]) - planned).max(axis=0)
+    assert len(seen) >= 0.9 * read_s / scenario.physics.dt_s
+    assert off.max() <= FOLLOW_TOL, off

@@ -179,9 +179,10 @@ class TwinFollower:
     def _planned(self, times_s: np.ndarray) -> np.ndarray | None:
         """The planned joint positions at link-clock `times_s`, from the recent phases as the newest reading dates them
         (a phase timed from a start at a belt count: from when the counter read it); None where a time falls
-        outside them (before the first, or in a gap a phase ending moving leaves until the next is dated)."""
+        outside them (before the first, or past a phase ending moving until the next is dated)."""
         planned = np.full((len(times_s), 4), np.nan)
         claimed = np.zeros(len(times_s), dtype=bool)  # times a later phase has begun by
+        dated_after = False  # a later phase's start is known
         for phase, ticket in reversed(self._recent):  # the newest first: a phase holds from its start on
             progress = self._progress.get(ticket)
             if progress is None or progress.started_s is None or progress.stopped:
@@ -191,11 +192,14 @@ class TwinFollower:
                 count, after_s = progress.counted_from
                 begun_s = self._count_at_s(count, begun_s - after_s, progress.start_uncertainty_s) + after_s
             t_s = times_s - begun_s
-            # A phase ending at rest holds its end until the next one starts.
-            covers = ~claimed & (t_s >= 0.0) & ((t_s <= phase.duration_s) | (not phase.ends_moving))
+            # A phase ending at rest holds its end until the next one starts; so does one ending moving when
+            # the next one is dated to start later (its table was cut at its end: the PLC slowed to its end).
+            holds = not phase.ends_moving or dated_after
+            covers = ~claimed & (t_s >= 0.0) & ((t_s <= phase.duration_s) | holds)
             if covers.any():
                 planned[covers] = phase.at_time(np.minimum(t_s[covers], phase.duration_s))[0]
             claimed |= t_s >= 0.0
+            dated_after = True
             if claimed.all():
                 break
         return None if np.isnan(planned).any() else planned
