@@ -1,6 +1,7 @@
 """Conveyor tracking through the PLC mailbox: the embedded emulator counts the twin's belt encoder, and each
 meeting starts on the PLC's own encoder count."""
 
+from hil.cell.tracking import TrackingCellRun
 from hil.planning.tracking import TrackingPlanner
 from hil.stress import cpu_burners, spin
 
@@ -60,3 +61,26 @@ def test_a_meeting_planned_too_late_for_its_start_count_is_written_off_and_the_r
     assert "start lead" in faults[0]["detail"]
     assert result.data["boxes_placed"] == 2 and result.data["stack_valid"]
     assert result.data["pick_error_mm"]["max"] <= PICK_ERROR_MM
+
+
+def test_a_meeting_that_reaches_the_plc_after_its_start_count_is_stopped_before_it_comes_down(hil, monkeypatch):
+    """Planned in time but handed over late (here: a stall right after the check, standing for a slow valve
+    command or download), the lift off box 1's slot into box 2's meeting starts on the PLC after its count.
+    The backend sees that from the count the PLC latched at the start and stops the arm as it leaves the stack;
+    before, the meeting ran on and came down behind box 2 (no seal)."""
+    in_time, calls = TrackingCellRun._in_time, []
+
+    def stalled_after(self, *args, **kwargs):
+        calls.append(None)
+        on_time = in_time(self, *args, **kwargs)
+        if len(calls) == 2:  # box 2, planned from the lift off box 1's slot
+            spin(MEETING_STALL_S)
+        return on_time
+
+    monkeypatch.setattr(TrackingCellRun, "_in_time", stalled_after)
+    result = hil("run", "tracking", "--boxes", BOXES, "--backend", "plc", "--no-record", json=True)
+    faults = result.data["faults"]
+    assert result.code != 0
+    assert [(f["box"], f["kind"], f["recovery"]) for f in faults] == [(1, "motion_fault", "stop")], faults
+    assert faults[0]["detail"].startswith("lift_place: started") and "after its start count" in faults[0]["detail"]
+    assert result.data["boxes_placed"] == 1 and result.data["stack_valid"]

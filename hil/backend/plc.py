@@ -49,6 +49,8 @@ from hil.sim.world import World
 
 # Plan times tried across a reading's time uncertainty (odd: the stamp itself is one of them).
 WINDOW_SAMPLES = 9
+# A phase started on a belt count may start at most this much belt travel after it (mm): half the pick's budget.
+LATE_START_MM = 1.0
 
 
 class PlcBackend:
@@ -57,8 +59,10 @@ class PlcBackend:
     real_time = True
 
     def __init__(self, link: PlcLink, twin: World, *, segment_ms: int, timing: LinkTiming | None = None,
-                 emulator: EmulatorProcess | None = None, clock: Callable[[], float] = time.monotonic):
+                 emulator: EmulatorProcess | None = None, clock: Callable[[], float] = time.monotonic,
+                 late_start_counts: int = 0):
         self.link = link
+        self.late_start_counts = late_start_counts  # a start on a belt count may be this late (`_started_late`)
         self.scale = link.settings.scale
         self.segment_ms = segment_ms
         self.timing = timing
@@ -104,7 +108,8 @@ class PlcBackend:
         link = None
         try:
             link, segment_ms, timing = _open_link(scenario, twin, url, allow_hardware, reset_fault, on_traffic)
-            backend = cls(link, twin, segment_ms=segment_ms, timing=timing, emulator=emulator)
+            backend = cls(link, twin, segment_ms=segment_ms, timing=timing, emulator=emulator,
+                          late_start_counts=round(LATE_START_MM * scenario.conveyor.encoder_counts_per_mm))
         except BaseException:
             for part in (link, owned):
                 if part is not None:
@@ -121,15 +126,8 @@ class PlcBackend:
         return self._clock() - self._t0_s
 
     def link_figures(self) -> dict:
-        """The link's timing for the run report: segment time and its arithmetic, the watchdog, and the
-        longest heartbeat gap as sent (and, with the embedded emulator, as the PLC saw it)."""
-        figures = self.timing.to_json() if self.timing is not None else {}
-        latest = self.link.latest
-        figures["heartbeat_timeout_ms"] = self.link.settings.heartbeat_timeout_ms
-        figures["max_heartbeat_gap_ms"] = round((latest.max_heartbeat_gap_s if latest else 0.0) * 1e3, 1)
-        if self._emulator is not None:
-            figures["plc_max_heartbeat_gap_ms"] = round(self._emulator.observed()["max_heartbeat_gap_s"] * 1e3, 1)
-        return figures
+        """The link's timing for the run report (`link_figures`)."""
+        return link_figures(self.link, self.timing, self._emulator)
 
     def joint_state(self) -> JointState:
         """The PLC's last reported positions (velocities are not measured: zero)."""
@@ -145,7 +143,8 @@ class PlcBackend:
 
         `then`, the phases the caller will execute next, are downloaded while this one runs.
         `start_at_count` (a phase from rest): the PLC starts it when the belt count, in the frame of
-        `belt_count()`, reaches this; the arm holds still until then. `next_start_at_count`: the first
+        `belt_count()`, reaches this; the arm holds still until then (started more than `LATE_START_MM` of
+        belt travel after it, the phase is stopped with a fault). `next_start_at_count`: the first
         of `then` is armed now for that count, so the PLC starts it once this phase has ended and its
         counter gets there, without a command at the boundary."""
         started_s = self.time_s
@@ -169,7 +168,7 @@ class PlcBackend:
         self._active = (phase, ticket)
         self._twin.ran([(phase, ticket), *self._ahead])
         try:
-            return self._run(phase, ticket, started_s, on_sample, waits=start_at_count is not None)
+            return self._run(phase, ticket, started_s, on_sample, counted=raw)
         finally:
             self._active = None
 
@@ -197,8 +196,8 @@ class PlcBackend:
         return placed[0]
 
     def _run(self, phase: PhaseProfile, ticket: int, started_s: float, on_sample: SampleHook | None, *,
-             waits: bool = False) -> PhaseResult:
-        worst, samples = np.zeros(4), 0
+             counted: int | None = None) -> PhaseResult:
+        worst, samples, waits = np.zeros(4), 0, counted is not None
         deadline_s = started_s + phase.duration_s + PHASE_GRACE_S
         last: LinkReport | None = None  # the newest reading judged: its progress says whether the phase is over
         called_s = started_s
@@ -219,6 +218,10 @@ class PlcBackend:
             if self._fault is not None:
                 self._settle(recover=False)
                 return PhaseResult.of(phase, started_s, self.time_s, worst, samples, self._fault)
+            if (late := _started_late(last, ticket, counted, self.late_start_counts)) is not None:
+                self.stop()
+                self._settle()
+                return PhaseResult.of(phase, started_s, self.time_s, worst, samples, late)
             if self._stop_requested:
                 self._settle()
                 return PhaseResult.of(phase, started_s, self.time_s, worst, samples, "stopped on request")
@@ -409,6 +412,20 @@ def _unless_armed_ahead(counted: tuple[int, int] | None, reused: list[tuple[Phas
     return None
 
 
+def _started_late(report: LinkReport | None, ticket: int, counted: int | None, tolerance_counts: int) -> str | None:
+    """Why a phase meant to start on the raw belt count `counted` is wrong, once its start is known: the PLC
+    latched it more than `tolerance_counts` after that count (the phase was handed over late, so a meeting
+    would come down behind its box); None when on time, not started yet, or not started on a count."""
+    progress = None if report is None or counted is None else report.progress.get(ticket)
+    if progress is None or progress.counted_from is None or counted is None:
+        return None
+    late = _counts_since(progress.counted_from[0], counted)
+    if late <= tolerance_counts:
+        return None
+    return (f"started {late} belt counts after its start count (at most {tolerance_counts}): it reached the PLC "
+            "too late")
+
+
 def _waited_start(report: LinkReport | None, ticket: int, t0_s: float, called_s: float,
                   duration_s: float) -> tuple[float, float]:
     """A phase that waits for a belt count: when it started (backend time; the call's time until the PLC has
@@ -463,6 +480,18 @@ def _open_link(scenario: Scenario, twin: World, url: str, allow_hardware: bool, 
             link.reports(wait_s=2 * link.poll_s)  # the requests so far, into the recording
             link.close()
         raise
+
+
+def link_figures(link: PlcLink, timing: LinkTiming | None, emulator: EmulatorProcess | None) -> dict:
+    """The link's timing for the run report: segment time and its arithmetic, the watchdog, and the
+    longest heartbeat gap as sent (and, with the embedded emulator, as the PLC saw it)."""
+    figures = timing.to_json() if timing is not None else {}
+    latest = link.latest
+    figures["heartbeat_timeout_ms"] = link.settings.heartbeat_timeout_ms
+    figures["max_heartbeat_gap_ms"] = round((latest.max_heartbeat_gap_s if latest else 0.0) * 1e3, 1)
+    if emulator is not None:
+        figures["plc_max_heartbeat_gap_ms"] = round(emulator.observed()["max_heartbeat_gap_s"] * 1e3, 1)
+    return figures
 
 
 def link_settings(scenario: Scenario, url: str, allow_hardware: bool, *, record_traffic: bool) -> LinkSettings:

@@ -318,8 +318,11 @@ class _Banks:
         if ack.running_seq == ack.ack_seq and ack.waiting:
             chunk.waiting_seen_s = ack.read_at_s - ack.read_uncertainty_s  # started when its count comes
         elif ack.running_seq == ack.ack_seq:
-            # Started on the scan that took the command.
+            # Started on the scan that took the command (for one to start on a count: the count had passed, and
+            # the PLC latched the count of that scan).
             chunk.started_s, chunk.start_uncertainty_s = client.command_at_s, client.command_uncertainty_s
+            if chunk.start_at_count is not None:
+                chunk.counted_from = (ack.start_count, 0.0)
         elif queued_behind:
             # Queued: the PLC starts it on the boundary where the chunk ahead of it ends.
             chunk.behind = self.last_started
