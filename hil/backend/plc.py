@@ -59,8 +59,8 @@ class PlcBackend:
     real_time = True
 
     def __init__(self, link: PlcLink, twin: World, *, segment_ms: int, timing: LinkTiming | None = None,
-                 emulator: EmulatorProcess | None = None, clock: Callable[[], float] = time.monotonic,
-                 late_start_counts: int = 0):
+                 late_start_counts: int, emulator: EmulatorProcess | None = None,
+                 clock: Callable[[], float] = time.monotonic):
         self.link = link
         self.late_start_counts = late_start_counts  # a start on a belt count may be this late (`_started_late`)
         self.scale = link.settings.scale
@@ -416,8 +416,8 @@ def _started_late(report: LinkReport | None, ticket: int, counted: int | None, t
     """Why a phase meant to start on the raw belt count `counted` is wrong, once its start is known: the PLC
     latched it more than `tolerance_counts` after that count (the phase was handed over late, so a meeting
     would come down behind its box); None when on time, not started yet, or not started on a count."""
-    progress = None if report is None or counted is None else report.progress.get(ticket)
-    if progress is None or progress.counted_from is None or counted is None:
+    progress = None if report is None else report.progress.get(ticket)
+    if counted is None or progress is None or progress.counted_from is None:
         return None
     late = _counts_since(progress.counted_from[0], counted)
     if late <= tolerance_counts:
