@@ -75,6 +75,10 @@ class _BeltReading:
     count: int
     velocity_m_s: float
 
+    def counts_per_s(self, counts_per_m: float) -> float:
+        """The belt's count rate at this velocity, for an encoder of `counts_per_m`."""
+        return abs(self.velocity_m_s) * counts_per_m
+
 
 class BeltCamera:
     """One frame per box on the trigger photo-eye's rising edge, latched with time and encoder count."""
@@ -285,7 +289,7 @@ class TrackingCellRun(CellRun):
     def _start_lead(self, belt: _BeltReading, then_s: float = 0.0) -> tuple[int, float]:
         """The belt count `START_LEAD_S` after `belt`, and `then_s` more (the arm is busy with what the PLC runs
         after the PC's handing over), and the plant time the belt gets there."""
-        counts_per_s = abs(belt.velocity_m_s) * self._conveyor.encoder_counts_per_m
+        counts_per_s = belt.counts_per_s(self._conveyor.encoder_counts_per_m)
         start_count = belt.count + math.ceil((START_LEAD_S + then_s) * counts_per_s)
         return start_count, belt.time_s + (start_count - belt.count) / counts_per_s
 
@@ -294,7 +298,7 @@ class TrackingCellRun(CellRun):
         """True when, planned, the meeting starting on `start_count` (`then_s` after the PC's part ends) can still
         be handed over: `HAND_OVER_S` of its lead left on the belt's own count. Otherwise the box is written off:
         a meeting started late would come down where the box was."""
-        counts_per_s = abs(planned_at.velocity_m_s) * self._conveyor.encoder_counts_per_m
+        counts_per_s = planned_at.counts_per_s(self._conveyor.encoder_counts_per_m)
         now = self.io.belt_count()
         left_s = (start_count - now) / counts_per_s - then_s
         if left_s >= HAND_OVER_S:

@@ -262,8 +262,8 @@ def queue_phases(driver: PlcAxisDriver, reused: list[int], dropped: list[int],
     tickets = [driver.begin_phase(samples, continues=continues, armed=armed, lead_s=lead_s)
                for samples, continues, armed, lead_s in new]
     placed = (*reused, *tickets)
-    for ticket in placed[:1]:
-        driver.arm(ticket, start_at_count=start_at_count)
+    if placed:
+        driver.arm(placed[0], start_at_count=start_at_count)
     if next_start_at_count is not None:
         driver.arm(placed[1], start_at_count=next_start_at_count)
     return tickets
