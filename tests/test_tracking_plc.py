@@ -1,8 +1,7 @@
 """Conveyor tracking through the PLC mailbox: the embedded emulator counts the twin's belt encoder, and each
 meeting starts on the PLC's own encoder count."""
 
-from hil.cell.tracking import HAND_OVER_S, NOTICE_S, TrackingCellRun
-from hil.config import load_scenario
+from hil.cell.tracking import TrackingCellRun
 from hil.planning.tracking import TrackingPlanner
 from hil.stress import cpu_burners, spin
 
@@ -36,9 +35,8 @@ def test_the_pick_on_the_embedded_emulator_holds_its_budget_under_cpu_burners(hi
     _picked_moving(result.data)
 
 
-# Longer than any start lead (`cell.tracking.START_LEAD_S`, 0.3 s, or a meeting planned during the carry: the time
-# to the place, `NOTICE_S` and `HAND_OVER_S`).
-MEETING_STALL_S = 1.0
+# Longer than the whole start lead (`cell.tracking.START_LEAD_S`, 0.3 s).
+MEETING_STALL_S = 0.5
 
 
 def test_a_meeting_planned_too_late_for_its_start_count_is_written_off_and_the_run_goes_on(hil, monkeypatch):
@@ -86,28 +84,3 @@ def test_a_meeting_that_reaches_the_plc_after_its_start_count_is_stopped_before_
     assert [(f["box"], f["kind"], f["recovery"]) for f in faults] == [(1, "motion_fault", "stop")], faults
     assert faults[0]["detail"].startswith("lift_place: started") and "after its start count" in faults[0]["detail"]
     assert result.data["boxes_placed"] == 1 and result.data["stack_valid"]
-
-
-
-def test_the_next_meeting_is_planned_during_the_carry_so_the_lift_off_the_stack_waits_no_start_lead(hil,
-                                                                                                   monkeypatch):
-    """Box 2 is seen while box 1 is carried to the stack: its meeting is planned then, and the lift off box 1's
-    slot is to start on the belt count the release's dwell and `NOTICE_S` + `HAND_OVER_S` after the arm is down.
-    Planned only once the arm was down, it started a whole `START_LEAD_S`, the planning and the dwell later (0.40
-    s measured, against 0.27-0.30 s now)."""
-    lift_into, leads_s = TrackingCellRun._lift_into_meeting, []
-
-    def measured(self):
-        ahead = self._lift_into
-        counts_per_s = abs(self.io.belt_speed_m_s()) * self._conveyor.encoder_counts_per_m
-        leads_s.append((ahead.start_count - self.io.belt_count()) / counts_per_s)
-        return lift_into(self)
-
-    monkeypatch.setattr(TrackingCellRun, "_lift_into_meeting", measured)
-    result = hil("run", "tracking", "--boxes", BOXES, "--backend", "plc", "--no-record", json=True)
-    assert result.code == 0, result.data["faults"]
-    scenario = load_scenario("tracking")
-    # The belt count the PC has is up to a status poll old.
-    poll_s = scenario.backend.poll_ms / 1e3
-    assert len(leads_s) == 2  # boxes 2 and 3, each met from the lift off the slot before
-    assert max(leads_s) <= NOTICE_S + HAND_OVER_S + scenario.motion.release_dwell_s + poll_s

@@ -37,7 +37,7 @@ from hil.errors import PlanningError, UnreachableError
 from hil.geometry import ConveyorGeometry
 from hil.kinematics import ScaraGeometry
 from hil.planning.grasp import PickPose
-from hil.planning.profiles import AxisState, PhaseProfile
+from hil.planning.profiles import AxisState
 from hil.planning.tracking import BeltTrack, OutOfWindow, TrackedPlan, TrackingPlanner
 from hil.recording import NullRecorder, Recorder
 from hil.report import RunReport
@@ -50,9 +50,6 @@ START_LEAD_S = 0.3
 # Of that lead, what must be left once the meeting is planned (s): the valve command and the download of the
 # meeting's tables come after the planning. A PC slower than this loses the box, never the meeting's timing.
 HAND_OVER_S = 0.1
-# How much later than planned the PC may find the arm down on the stack (its poll, a busy moment), s: a meeting
-# planned during the carry gives its lift off the stack that much room, and `HAND_OVER_S`, after the arm is down.
-NOTICE_S = 0.1
 # The phases during which the arm follows the box on the belt (the belt speed is watched).
 FOLLOW_PHASES = ("descend_pick", "grasp", "lift_pick")
 
@@ -68,17 +65,6 @@ class TrackedSighting(Sighting):
         """The box now: moved on by the encoder counts since the latch, riding at `velocity_m_s` along X."""
         x_now = self.pick.x_m - (count - self.latch_count) / counts_per_m
         return BeltTrack(x_now, self.pick.y_m, self.pick.box_yaw_rad, now_s, velocity_m_s)
-
-
-@dataclass(frozen=True)
-class _LiftIntoMeeting:
-    """The next box's meeting, planned from the lift off the stack, and the belt count that lift is to start on."""
-
-    sighting: TrackedSighting
-    plan: TrackedPlan
-    lift: PhaseProfile
-    start_count: int
-    planned_at: _BeltReading
 
 
 @dataclass(frozen=True)
@@ -158,7 +144,6 @@ class TrackingCellRun(CellRun):
         self._queue: deque[TrackedSighting] = deque()  # boxes seen and not yet met
         self._tracked: TrackedPlan | None = None  # the box being picked
         self._met: tuple[TrackedSighting, TrackedPlan] | None = None  # the next meeting, planned with the lift
-        self._lift_into: _LiftIntoMeeting | None = None  # planned during the carry, to run from the stack
         self._planned_speed_m_s = 0.0  # the belt speed its plan assumes
         self._where = "home"  # "home", "ready" (at rest above the window's start) or "stack" (just off it)
         self._belt_speeds_m_s: list[float] = []
@@ -220,15 +205,10 @@ class TrackingCellRun(CellRun):
 
     def _placing(self) -> CellState:
         """Down onto the stack, release, and up to the stack's clearance. On a real-time backend with the next box
-        seen, the lift runs on into its meeting (`_lift_into_meeting`)."""
+        already seen, its meeting is planned before the release (`_lift_into_meeting`)."""
         stopped = self._run_box_phases(through="descend_place")
-        if stopped is None and self.backend.real_time:
-            self._update_signals()
-            self._watch_trigger()  # the twin has replayed the descent's last readings since the hook last looked
-            if self._lift_into is None and self._queue:
-                self._plan_lift_into_meeting(down_in_s=0.0)
-            if self._lift_into is not None:
-                stopped = self._lift_into_meeting()
+        if stopped is None and self.backend.real_time and self._queue:
+            stopped = self._lift_into_meeting()
         if stopped is None and self._phases:
             stopped = self._run_box_phases(through="lift_place")
             assert self._tracked is not None  # PLACING follows a tracked pick
@@ -239,40 +219,31 @@ class TrackingCellRun(CellRun):
         self._on_progress(self._placed, self.scenario.boxes.count, self.io.time_s)
         return CellState.RETURNING
 
-    def _plan_lift_into_meeting(self, down_in_s: float) -> None:
-        """On a real-time backend, the arm `down_in_s` from being down on the stack and the next box seen: plan that
-        box's meeting from the lift off the stack. The lift is to start on the belt count `START_LEAD_S` after the
-        planning (planned during the carry: `NOTICE_S` and `HAND_OVER_S` after the arm is down, if that is later),
-        plus the release's dwell. A box the window cannot serve is written off."""
-        release = next(p for p in self._phases if p.name == "release")
+    def _lift_into_meeting(self) -> CellState | None:
+        """On a real-time backend, with the box down on the stack and the next one seen: plan that box's meeting
+        from the lift off the stack, then release and lift. The lift is handed to the PLC with the release, to
+        start on the belt count `START_LEAD_S` plus the release's dwell after the planning (the PC's handing
+        over, valve command included, then the dwell), with the whole meeting downloaded behind it, and runs on
+        into the meeting without stopping; no command is needed at the boundary, so the PC's latency there
+        cannot make the meeting late. A box the window cannot serve is written off, and the lift ends at rest
+        as usual."""
+        release, _ = self._phases
         sighting = self._queue.popleft()
         lift = self._tracker.lift_off_stack(release.box, release.end, at_rest=False)
         belt = self._belt_now()
-        after_lead_s = max(0.0, down_in_s + NOTICE_S + HAND_OVER_S - START_LEAD_S)
-        start_count, start_s = self._start_lead(belt, after_lead_s + release.duration_s)
+        start_count, start_s = self._start_lead(belt, release.duration_s)
         plan = self._plan_meeting(sighting, release.box + 1, lift.end, start_s + lift.duration_s, belt,
                                   from_rest=False)
-        if plan is not None:
-            self._lift_into = _LiftIntoMeeting(sighting, plan, lift, start_count, belt)
-
-    def _lift_into_meeting(self) -> CellState | None:
-        """With the box down on the stack and the next box's meeting planned: release and lift. The lift is handed
-        to the PLC with the release, to start on its belt count, with the whole meeting downloaded behind it, and
-        runs on into the meeting without stopping; no command is needed at the boundary, so the PC's latency
-        there cannot make the meeting late. A meeting that can no longer be handed over in time is written off,
-        and the lift ends at rest as usual."""
-        ahead, self._lift_into = self._lift_into, None
-        assert ahead is not None and self._box is not None  # planned, and PLACING follows a pick
-        release, _ = self._phases
-        if not self._in_time(ahead.sighting, ahead.planned_at, ahead.start_count, release.duration_s):
+        if plan is None or not self._in_time(sighting, belt, start_count, release.duration_s):
             return None
-        feed, chain = self._box.feed, lookahead(ahead.lift, ahead.plan.plan.phases)
+        assert self._box is not None  # PLACING follows a pick
+        feed, chain = self._box.feed, lookahead(lift, plan.plan.phases)
         self._phases = []
-        stopped = self._run_phase(release, feed, then=(ahead.lift, *chain), next_start_at_count=ahead.start_count)
+        stopped = self._run_phase(release, feed, then=(lift, *chain), next_start_at_count=start_count)
         if stopped is None:
-            stopped = self._run_phase(ahead.lift, feed, then=chain, start_at_count=ahead.start_count)
+            stopped = self._run_phase(lift, feed, then=chain, start_at_count=start_count)
         if stopped is None:
-            self._at, self._met = ahead.lift.end, (ahead.sighting, ahead.plan)
+            self._at, self._met = lift.end, (sighting, plan)
         return stopped
 
     def _returning(self) -> CellState:
@@ -285,9 +256,6 @@ class TrackingCellRun(CellRun):
     def _rehoming(self) -> CellState:
         """After a lost box or an aborted pick: the end-stop cell's re-homing; the arm then stands at home."""
         self._watch.carrying = False
-        if self._lift_into is not None:  # planned during a carry that broke off: the box is still to be met
-            self._queue.appendleft(self._lift_into.sighting)
-            self._lift_into = None
         state = super()._rehoming()
         self._where = "home"
         return state
@@ -336,8 +304,8 @@ class TrackingCellRun(CellRun):
         if left_s >= HAND_OVER_S:
             return True
         took_s = (now - planned_at.count) / counts_per_s
-        self._fault(sighting.feed, "box_missed", f"{took_s:.2f} s after the meeting was planned, "
-                    f"{max(left_s, 0.0):.2f} s of its start lead was left to hand it over (needs "
+        self._fault(sighting.feed, "box_missed", f"the meeting took {took_s:.2f} s to plan, leaving "
+                    f"{max(left_s, 0.0):.2f} s of its {START_LEAD_S:.1f} s start lead to hand it over (needs "
                     f"{HAND_OVER_S:.1f} s); box written off", recovery="skip")
         return False
 
@@ -408,8 +376,6 @@ class TrackingCellRun(CellRun):
         if flags.halted:
             return
         self._watch_trigger()
-        if phase is not None and flags.trip is None:
-            self._plan_during_carry(phase, sample)
         if phase is None or phase.name not in FOLLOW_PHASES or flags.trip is not None:
             return
         speed, planned = abs(self.io.belt_speed_m_s()), self._planned_speed_m_s
@@ -420,17 +386,6 @@ class TrackingCellRun(CellRun):
                               lost_box=True)
             self.backend.stop()
             self._fault(flags.feed, flags.trip.kind, flags.trip.detail, recovery="skip")
-
-    def _plan_during_carry(self, phase: PhaseProfile, sample: TrackingSample) -> None:
-        """On a real-time backend, the next box seen while this one is carried to the stack: plan its meeting now,
-        so that the lift off the stack need not wait out a start lead after the arm is down."""
-        if not self.backend.real_time or self._lift_into is not None or not self._queue:
-            return
-        if phase.name not in ("transfer", "descend_place"):
-            return
-        before_release = [p for p in self._phases if p.name == "descend_place"]
-        age_s = self.backend.time_s - sample.time_s  # the sample's reading was taken that long ago
-        self._plan_lift_into_meeting(phase.duration_s - sample.t_s - age_s + sum(p.duration_s for p in before_release))
 
     def _may_render(self) -> bool:
         """Frames are taken only at the trigger (`_watch_trigger`), never by the end-stop cell's hook."""
