@@ -75,7 +75,9 @@ def fit_quadratic(pixels_px, world_mm) -> np.ndarray:
     check_pairs(pixels_px, world_mm)
     scaled, norms = _column_scaled(quadratic_design(pixels_px))
     solution, *_ = np.linalg.lstsq(scaled, np.asarray(world_mm, dtype=float), rcond=None)
-    return (solution / norms[:, None]).T
+    # C order, as a calibration loaded from its file has it: the transpose's strides would take numpy's
+    # product down another path, one ulp away from the saved calibration's answer.
+    return np.ascontiguousarray((solution / norms[:, None]).T)
 
 
 def fit_homography(pixels_px, world_mm) -> np.ndarray:
