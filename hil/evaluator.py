@@ -33,12 +33,19 @@ class Evaluator:
         """Numbers of the boxes that landed on the pallet."""
         return {placement.box.number for placement in self.placements}
 
-    def sighted(self, t_s: float, feed: int, xyz_m: tuple[float, float, float]) -> None:
-        """Vision's estimate for the box with feed number `feed`: its error against the nearest box on the belt."""
+    def sighted(self, t_s: float, feed: int, xyz_m: tuple[float, float, float], belt_count: int | None = None) -> None:
+        """Vision's estimate for the box with feed number `feed`: its error against the nearest box on the belt.
+        A box riding the belt, imaged at the encoder count `belt_count`, is compared where it was then: on a
+        twin the frame is taken at the trigger's edge, a little before the cell hears of it."""
         x_m, y_m, z_m = xyz_m
+        conveyor = self._world.conveyor
+        travel_m = 0.0 if belt_count is None else (
+            (conveyor.belt_count() - belt_count) / conveyor.geometry.encoder_counts_per_m)
         states = [s for s in self._world.box_states() if not s.held]
-        nearest = min(states, key=lambda s: math.hypot(s.pose.position_m[0] - x_m, s.pose.position_m[1] - y_m))
-        true_xy = float(nearest.pose.position_m[0]), float(nearest.pose.position_m[1])
+        # The belt runs in -X: the box is `travel_m` further down it now.
+        nearest = min(states, key=lambda s: math.hypot(s.pose.position_m[0] - (x_m - travel_m),
+                                                       s.pose.position_m[1] - y_m))
+        true_xy = float(nearest.pose.position_m[0]) + travel_m, float(nearest.pose.position_m[1])
         self.report.vision_errors_m.append((x_m - true_xy[0], y_m - true_xy[1]))
         self._recorder.vision_estimate(t_s, [[x_m, y_m, z_m]], [[*true_xy, z_m]], labels=[f"box {feed}"])
 

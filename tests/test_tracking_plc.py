@@ -84,3 +84,32 @@ def test_a_meeting_that_reaches_the_plc_after_its_start_count_is_stopped_before_
     assert [(f["box"], f["kind"], f["recovery"]) for f in faults] == [(1, "motion_fault", "stop")], faults
     assert faults[0]["detail"].startswith("lift_place: started") and "after its start count" in faults[0]["detail"]
     assert result.data["boxes_placed"] == 1 and result.data["stack_valid"]
+
+
+def test_a_trigger_edge_the_sample_hook_missed_is_imaged_at_the_edge_and_met_from_the_stack(hil, monkeypatch):
+    """The PC takes a phase's readings in batches and replays each batch on the twin after its sample hook has
+    run, so a trigger edge late in a phase is on the twin before the cell has looked at it. Here the cell's
+    sample hook looks at nothing of the trigger while box 1 is carried down to the stack. The twin took box 2's
+    frame at the edge, and the cell looks once more when the arm is down, so box 2 is imaged where the beam put
+    it and met from the lift off the stack. Without the frame at the edge, box 2 was imaged 35 mm on, outside
+    the frame's gate (`vision_no_box`); without the look at the place, it was met only after a lift to rest,
+    too late for the window (`box_missed`, its lift off the belt ending at 399 mm)."""
+    on_sample, watch_trigger, blind = TrackingCellRun._on_sample, TrackingCellRun._watch_trigger, [False]
+
+    def sample_hook(self, sample):
+        phase = self._phase
+        blind[0] = self.backend.real_time and phase.box == 1 and phase.name in ("transfer", "descend_place")
+        try:
+            on_sample(self, sample)
+        finally:
+            blind[0] = False
+
+    def watched_unless_blind(self):
+        if not blind[0]:
+            watch_trigger(self)
+
+    monkeypatch.setattr(TrackingCellRun, "_on_sample", sample_hook)
+    monkeypatch.setattr(TrackingCellRun, "_watch_trigger", watched_unless_blind)
+    result = hil("run", "tracking", "--boxes", BOXES, "--backend", "plc", "--no-record", json=True)
+    assert result.code == 0, result.data["faults"]
+    _picked_moving(result.data)

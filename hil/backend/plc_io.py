@@ -17,6 +17,7 @@ class PlcCellIO:
 
     def __init__(self, backend: PlcBackend, twin: SimCellIO):
         self._backend, self.twin = backend, twin
+        twin.latch_trigger_frames()
 
     @property
     def time_s(self) -> float:
@@ -37,10 +38,11 @@ class PlcCellIO:
         """The belt encoder's count from the PLC's high-speed counter, as last polled (from the run's start)."""
         return self._backend.belt_count()
 
-    def frame_latch(self) -> tuple[float, int]:
-        """The twin's time and its belt's count: the frame is rendered from the twin, which replays the plant a
-        little behind the PLC's real time, and its belt is what the PLC's counter counts (from the same start)."""
-        return self.twin.frame_latch()
+    def trigger_frame(self, camera: str = "overhead") -> tuple[float, int, np.ndarray]:
+        """The frame the twin took as a box broke its trigger beam, with the twin's time and its belt's count then:
+        the twin replays the plant a little behind the PLC's real time, and its belt is what the PLC's counter
+        counts (from the same start)."""
+        return self.twin.trigger_frame(camera)
 
     def camera_frame(self, camera: str = "overhead") -> np.ndarray:
         """The named camera on the PC (here: rendered from the twin)."""

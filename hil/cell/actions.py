@@ -62,8 +62,9 @@ class Scorer(Protocol):
     """Where the cell's actions are scored against ground truth (`hil.evaluator.Evaluator`); the cell
     tells it what it did and never reads the answers."""
 
-    def sighted(self, t_s: float, feed: int, xyz_m: tuple[float, float, float]) -> None:
-        """Vision put the box with feed number `feed` at `xyz_m` at time `t_s`."""
+    def sighted(self, t_s: float, feed: int, xyz_m: tuple[float, float, float], belt_count: int | None = None) -> None:
+        """Vision put the box with feed number `feed` at `xyz_m` at time `t_s` (riding the belt: at the belt
+        encoder count `belt_count`)."""
 
     def released(self, cell: Cell) -> None:
         """The cup is about to let go over pallet `cell`."""

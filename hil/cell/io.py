@@ -31,9 +31,10 @@ class CellIO(Protocol):
         """The belt encoder's count: +1 per count of belt travel in its running direction (-X), from 0 at the
         start of the run; it keeps counting across the treadmill's wrap (`ConveyorGeometry.encoder_counts_per_m`)."""
 
-    def frame_latch(self) -> tuple[float, int]:
-        """The plant time and belt encoder count that go with a camera frame taken now (a real cell latches the
-        count at the trigger's edge, as the frame is exposed)."""
+    def trigger_frame(self, camera: str = "overhead") -> tuple[float, int, np.ndarray]:
+        """The frame the named camera took as a box broke the trigger photo-eye's beam, with the plant time and
+        the belt encoder count latched with it (a real cell latches the count at the beam's edge, as the frame
+        is exposed): (time_s, count, RGB image)."""
 
     def camera_frame(self, camera: str = "overhead") -> np.ndarray:
         """One image from the named camera (RGB uint8, H x W x 3), exposed around `time_s` (a moving box is

@@ -97,13 +97,12 @@ class BeltCamera:
         rising, self._blocked = blocked and not self._blocked, blocked
         if not rising:
             return None
-        latch_s, latch_count = self._io.frame_latch()
         out = Imaged()
         if arm_in_view(self._camera, self._arm, q, self._scenario.camera):
             out.find(Finding(feed, "vision_no_box", "the arm was in the camera's view at the trigger; box written off",
                              "skip"))
             return out
-        image = self._io.camera_frame()
+        latch_s, latch_count, image = self._io.trigger_frame()
         kind = frame_problem(image)
         if kind is not None:
             out.took(Frame(latch_s, image, []))
@@ -207,8 +206,11 @@ class TrackingCellRun(CellRun):
         """Down onto the stack, release, and up to the stack's clearance. On a real-time backend with the next box
         already seen, its meeting is planned before the release (`_lift_into_meeting`)."""
         stopped = self._run_box_phases(through="descend_place")
-        if stopped is None and self.backend.real_time and self._queue:
-            stopped = self._lift_into_meeting()
+        if stopped is None and self.backend.real_time:
+            self._update_signals()
+            self._watch_trigger()  # the twin has replayed the descent's last readings since the hook last looked
+            if self._queue:
+                stopped = self._lift_into_meeting()
         if stopped is None and self._phases:
             stopped = self._run_box_phases(through="lift_place")
             assert self._tracked is not None  # PLACING follows a tracked pick
@@ -365,8 +367,9 @@ class TrackingCellRun(CellRun):
             self._fault(finding.feed, finding.kind, finding.detail, recovery=finding.recovery)
         sighting = imaged.sighting
         if isinstance(sighting, TrackedSighting):
-            self._scorer.sighted(sighting.time_s, sighting.feed, (sighting.pick.x_m, sighting.pick.y_m,
-                                                                 self._box_top_z_m))
+            pick = sighting.pick
+            self._scorer.sighted(sighting.time_s, sighting.feed, (pick.x_m, pick.y_m, self._box_top_z_m),
+                                 sighting.latch_count)
             self._queue.append(sighting)
 
     def _on_sample(self, sample: TrackingSample) -> None:

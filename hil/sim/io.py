@@ -22,6 +22,10 @@ class SimCellIO:
 
     def __init__(self, world: World, cameras: Mapping[str, CameraRig], rng: np.random.Generator):
         self._world, self._cameras, self._rng = world, dict(cameras), rng
+        self._beam_blocked = False
+        self._edge_camera: str | None = None  # the camera to take at the trigger's edge, `latch_trigger_frames`
+        self._edge_camera_due = False
+        self._latched: tuple[float, int, np.ndarray] | None = None
 
     @property
     def time_s(self) -> float:
@@ -40,9 +44,35 @@ class SimCellIO:
         """The belt encoder's count of belt travel in the running direction (-X), from 0 at the start."""
         return self._world.conveyor.belt_count()
 
-    def frame_latch(self) -> tuple[float, int]:
-        """Simulated time and the belt encoder's count, now (the frame is rendered at this step)."""
-        return self._world.time_s, self._world.conveyor.belt_count()
+    def trigger_frame(self, camera: str = "overhead") -> tuple[float, int, np.ndarray]:
+        """The frame latched at the trigger's last rising edge (`latch_trigger_frames`), else one taken now with
+        the simulated time and the belt count now: the cell samples the beam every physics step."""
+        latched, self._latched = self._latched, None
+        self._edge_camera_due = False
+        if latched is not None:
+            return latched
+        return self._world.time_s, self._world.conveyor.belt_count(), self.camera_frame(camera)
+
+    def latch_trigger_frames(self, camera: str = "overhead") -> None:
+        """From now on take a frame from `camera` as a box breaks the trigger's beam, whenever the cell looks.
+        For a twin, which replays the plant in batches behind the PC: a frame taken when the cell next samples
+        the beam would show the box further on, out of the view after a long batch. No-op without a trigger."""
+        if self._world.conveyor.geometry.tracking and self._edge_camera is None:
+            self._edge_camera, self._edge_camera_due = camera, False
+            self._world.add_step_hook(self._watch_trigger_beam)
+
+    def _watch_trigger_beam(self) -> None:
+        # The frame is taken a step after the edge, once that step's other hooks (the fault injector's among
+        # them) have run: a camera fault that opens as the box reaches the trigger is in the frame.
+        assert self._edge_camera is not None  # the hook is added with it
+        if self._edge_camera_due:
+            self._edge_camera_due = False
+            world = self._world
+            self._latched = (world.time_s, world.conveyor.belt_count(), self.camera_frame(self._edge_camera))
+        blocked = self._world.conveyor.box_present("trigger")
+        if blocked and not self._beam_blocked:
+            self._latched, self._edge_camera_due = None, True  # a new box: the last one's frame is stale
+        self._beam_blocked = blocked
 
     def camera_frame(self, camera: str = "overhead") -> np.ndarray:
         """A render of the scene from the named camera through its imaging chain (and any corruptor)."""
