@@ -58,7 +58,7 @@ class SimCellIO:
         For a twin, which replays the plant in batches behind the PC: a frame taken when the cell next samples
         the beam would show the box further on, out of the view after a long batch. No-op without a trigger."""
         if self._world.conveyor.geometry.tracking and self._edge_camera is None:
-            self._edge_camera, self._edge_camera_due = camera, False
+            self._edge_camera = camera
             self._world.add_step_hook(self._watch_trigger_beam)
 
     def _watch_trigger_beam(self) -> None:
