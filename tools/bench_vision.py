@@ -2,6 +2,7 @@
 
 The render of a frame of the cell (belt, pallet, boxes at the end stop) is timed twice: drawing the
 whole scene, and drawing only what moves over the world's backdrop of still bodies (what a run does).
+With conveyor tracking (e.g. `tracking`) the motion blur of the belt's region is timed too.
 
     python tools/bench_vision.py [SCENARIO] [--frames N]
 """
@@ -55,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
             scene.remove_bodies(client, [b.body for b in boxes])
     finally:
         client.disconnect()
-    whole_s, layered_s = _cell_frames(scenario, rig, args.frames)
+    whole_s, layered_s, blur_s = _cell_frames(scenario, rig, args.frames)
     start = time.perf_counter()
     calibrate(scenario, np.random.default_rng(scenario.seed))
     calibrate_s = time.perf_counter() - start
@@ -65,23 +66,31 @@ def main(argv: list[str] | None = None) -> int:
     print(f"render (TinyRenderer):         {_median_ms(render_s):7.1f} ms/frame")
     print(f"cell frame, whole scene drawn: {_median_ms(whole_s):7.1f} ms/frame")
     print(f"cell frame over the backdrop:  {_median_ms(layered_s):7.1f} ms/frame")
+    if blur_s:
+        print(f"motion blur (the belt moving): {_median_ms(blur_s):7.1f} ms/frame")
     print(f"imaging (lens, noise, JPEG):   {_median_ms(imaging_s):7.1f} ms/frame")
     print(f"detection:                     {_median_ms(detect_s):7.1f} ms/frame")
     print(f"calibrate (plate + {scenario.vision.calibration.test_points} test boxes): {calibrate_s:7.2f} s")
     return 0
 
 
-def _cell_frames(scenario, rig: CameraRig, frames: int) -> tuple[list[float], list[float]]:
-    """Render times of the cell's camera frame, whole and over the backdrop (boxes at the end stop)."""
+def _cell_frames(scenario, rig: CameraRig, frames: int) -> tuple[list[float], list[float], list[float]]:
+    """Render times of the cell's camera frame, whole and over the backdrop (boxes at the end stop, or on the
+    belt with tracking), and of its motion blur with tracking (none with an end stop)."""
     with World(scenario, np.random.default_rng(scenario.seed)) as world:
         world.step_for(3.0)
         backdrop = world.camera_backdrop(rig.camera)
-        timings: tuple[list[float], list[float]] = ([], [])
+        timings: tuple[list[float], list[float], list[float]] = ([], [], [])
+        moving = world.conveyor.moving_region()
         for _ in range(frames):
             for samples, layer in zip(timings, (None, backdrop)):
                 start = time.perf_counter()
-                rig.render(world.client, backdrop=layer)
+                rgb = rig.render(world.client, backdrop=layer).rgb
                 samples.append(time.perf_counter() - start)
+            if moving is not None:
+                start = time.perf_counter()
+                rig.motion_blurred(rgb, moving)
+                timings[2].append(time.perf_counter() - start)
     return timings
 
 

@@ -59,6 +59,8 @@ class CameraRig:
         if float(np.hypot(*blur_px)) < _MIN_BLUR_PX:
             return rgb
         blurred = cv2.filter2D(rgb.astype(np.float32), -1, line_kernel(blur_px), borderType=cv2.BORDER_REPLICATE)
+        np.rint(blurred, out=blurred)
+        np.clip(blurred, 0, 255, out=blurred)
         # Only the belt's region is blurred: the floor, pallet, conveyor frame and the arm do not move with
         # the belt (the arm's own motion in a frame is not modelled), and blurring them would smear still
         # edges. The region is the belt's footprint at box-top height (it covers every box on the belt),
@@ -69,8 +71,8 @@ class CameraRig:
         region = np.zeros(rgb.shape[:2], np.uint8)
         cv2.fillConvexPoly(region, hull, 1)
         out = rgb.copy()
-        inside = region.astype(bool)
-        out[inside] = np.clip(np.rint(blurred[inside]), 0, 255).astype(np.uint8)
+        # A masked copy, not boolean indexing: the region is most of the frame, and indexing it costs 3x as much.
+        np.copyto(out, blurred.astype(np.uint8), where=region.view(bool)[:, :, None])
         return out
 
     def pixels_of(self, points_in_world_m) -> np.ndarray:
