@@ -49,7 +49,7 @@ class SimCellIO:
         the simulated time and the belt count now: the cell samples the beam every physics step."""
         latched, self._latched = self._latched, None
         self._edge_camera_due = False
-        if latched is not None:
+        if latched is not None and camera == self._edge_camera:
             return latched
         return self._world.time_s, self._world.conveyor.belt_count(), self.camera_frame(camera)
 
