@@ -86,6 +86,41 @@ def test_the_twin_stands_on_the_counters_when_the_valve_opens(default_scenario, 
     assert offset.max() <= SEAL_OFFSET_TOL_RAD, offset
 
 
+def _status_at(counters: np.ndarray, read_s: float) -> PlcStatus:
+    """A reading of `counters` taken at `read_s` (± 1 ms), nothing else of note."""
+    return PlcStatus(version=0, plc_heartbeat=0, fault=Fault.NONE, ack_seq=0, done_seq=0,
+                     cmd_result=CommandResult.ACCEPTED, running_seq=0, segment_index=0, io=IoBit(0),
+                     queued_seq=0, positions=tuple(int(c) for c in counters),
+                     axis_states=(AxisState.DISCRETE_MOTION,) * 4, axis_errors=(Fault.NONE,) * 4,
+                     read_at_s=read_s, read_uncertainty_s=0.001)
+
+
+def test_a_reading_just_after_the_arm_stops_puts_the_twin_on_the_counters_before_the_valve_opens(default_scenario):
+    """The reading that shows the arm at rest may cover the end of its motion, and the valve may open less than a
+    physics step later: the twin still stands on the counters when it seals. Before, a reading over steps with
+    motion took a quarter of the offset, and with no step left before the valve the cup sealed off the counters
+    (3 of 10 emulator runs on an idle machine)."""
+    scenario = default_scenario.with_updates({"boxes.count": 1})
+    approach, descend = plan_scenario(scenario).boxes[0].phases[:2]
+    assert not descend.ends_moving
+    twin = World(scenario, np.random.default_rng(0), feeder=False)
+    try:
+        scale = PulseScale.from_motors(scenario.motors)
+        follower = TwinFollower(twin, scale, link_t0_s=0.0, start_q=approach.start.q)
+        follower.ran([(approach, 1), (descend, 2)])
+        counters = scale.counts(descend.end.q) + np.array([3, -3, 0, 5])  # where the PLC's arm stopped
+        read_s = approach.duration_s + descend.duration_s + 0.002
+        progress = {1: PhaseProgress(0.0, True), 2: PhaseProgress(approach.duration_s, True)}
+        report = LinkReport(_status_at(counters, read_s), progress)
+        follower.note([report])
+        follower.follow()
+        follower.valve_set(read_s + 0.001, True, report)
+        offset = np.abs(twin.robot.joint_positions() - scale.joints(counters))
+    finally:
+        twin.close()
+    assert offset.max() <= SEAL_OFFSET_TOL_RAD, offset
+
+
 # A blend's table cut at its end runs a segment (10 ms) longer on the PLC than its plan: the next phase is dated
 # to start up to that much after the blend's planned end.
 CUT_GAP_S = 0.008
@@ -109,11 +144,7 @@ def test_the_twin_holds_a_cut_blend_end_until_the_next_phase_is_dated_to_start(d
         descend_s = approach.duration_s + CUT_GAP_S
         read_s = descend_s + descend.duration_s / 2
         counters = scale.counts(descend.at_time(read_s - descend_s)[0])
-        status = PlcStatus(version=0, plc_heartbeat=0, fault=Fault.NONE, ack_seq=0, done_seq=0,
-                           cmd_result=CommandResult.ACCEPTED, running_seq=0, segment_index=0, io=IoBit(0),
-                           queued_seq=0, positions=tuple(int(c) for c in counters),
-                           axis_states=(AxisState.DISCRETE_MOTION,) * 4, axis_errors=(Fault.NONE,) * 4,
-                           read_at_s=read_s, read_uncertainty_s=0.001)
+        status = _status_at(counters, read_s)
         follower.note([LinkReport(status, {1: PhaseProgress(0.0, True), 2: PhaseProgress(descend_s, False)})])
         seen: list[tuple[float, np.ndarray]] = []
         twin.add_step_hook(lambda: seen.append((twin.time_s - t0_s, twin.robot.joint_positions().copy())))

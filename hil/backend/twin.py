@@ -156,21 +156,26 @@ class TwinFollower:
         target = self._scale.joints(report.status.positions)
         twin_s = self._world.time_s - self._world_t0_s  # backend time the twin has reached
         times_s = self._link_t0_s + twin_s + dt_s * np.arange(steps + 1)  # the same, on the link's clock
-        planned = self._planned(np.append(times_s, self.taken_at_s(report)))
+        taken_s = self.taken_at_s(report)
+        earliest_s = taken_s - report.status.read_uncertainty_s
+        planned = self._planned(np.append(times_s, [earliest_s, taken_s]))
         fraction = (np.arange(1, steps + 1) / steps)[:, None]
         if planned is None:
             return start + (target - start) * fraction
         offset_start, offset_end = start - planned[0], target - planned[-1]
-        gain = self._offset_gain(planned, report)
-        return planned[1:-1] + offset_start + (offset_end - offset_start) * fraction * gain
+        gain = self._offset_gain(planned[-2:], report)
+        return planned[1:-2] + offset_start + (offset_end - offset_start) * fraction * gain
 
     @staticmethod
-    def _offset_gain(planned: np.ndarray, report: LinkReport) -> float:
-        """The share of its offset from the counters the twin takes toward `report` over `planned`."""
-        if (planned == planned[0]).all():
-            # The plan stands still up to the reading: the counters say where the arm is whenever they were
-            # read. All of the offset goes, so a cup about to seal stands where the PLC's arm is (an offset
-            # taken after the seal would push the box held against the end stop through the rigid seal).
+    def _offset_gain(at_reading: np.ndarray, report: LinkReport) -> float:
+        """The share of its offset from the counters the twin takes toward `report`, given the plan at the
+        earliest and the likeliest time the PLC took it."""
+        if (at_reading[0] == at_reading[1]).all():
+            # The plan stands still whenever the reading was taken: the counters say where the arm is, however
+            # the reading is dated. All of the offset goes, so a cup about to seal stands where the PLC's arm is
+            # (an offset taken after the seal would push the box held against the end stop through the rigid
+            # seal). Judged at the reading, not over the steps up to it: a reading just after the arm stopped
+            # may be the last before the valve opens, with no step left between them to take the rest.
             return 1.0
         # A reading dated no better than this (a reply that came late, or after a retry) says where the arm was,
         # not when: correcting toward it would shake the twin's arm by the motion in that time.
