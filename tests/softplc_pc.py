@@ -12,6 +12,8 @@ from hil.plc.registers import (
     COMMAND_FIRST,
     FIELDS,
     START_CONTINUES,
+    START_VALVE_OFF,
+    START_VALVE_ON,
     STATUS_FIRST,
     STATUS_WORDS,
     Command,
@@ -85,10 +87,13 @@ class Pc:
     def load(self, bank: int, table: SegmentTable) -> None:
         self.write(BANKS[bank].d, table.words())
 
-    def start(self, bank: int, table: SegmentTable, *, continues=False) -> CommandResult:
+    def start(self, bank: int, table: SegmentTable, *, continues=False, valve: bool | None = None) -> CommandResult:
         self.load(bank, table)
-        return self.command(Command.START, arg=bank, count=table.n_segments,
-                            flags=START_CONTINUES if continues else 0, positions=table.start_counts)
+        flags = START_CONTINUES if continues else 0
+        if valve is not None:
+            flags |= START_VALVE_ON if valve else START_VALVE_OFF
+        return self.command(Command.START, arg=bank, count=table.n_segments, flags=flags,
+                            positions=table.start_counts)
 
 
 def ramp_table(start, per_segment, n, segment_ms: int = 10) -> SegmentTable:

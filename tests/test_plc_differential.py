@@ -36,6 +36,20 @@ def test_program_and_model_agree_on_sessions_that_once_disagreed(session):
     differential.check_session(opening + fixed, Program.load(program_path()))
 
 
+@pytest.mark.parametrize("flags", [(9, 4), (8, 0), (5, 8)], ids=["on_then_off", "on_at_rest", "off_then_on"])
+def test_program_and_model_switch_the_valve_on_the_scan_a_flagged_chunk_starts(flags):
+    """A chunk flagged for the valve, started at rest (optionally continuing into a queued one flagged too)."""
+    import numpy as np
+
+    first, second = flags
+    session = [("command", 4, 0, 0, 0, "here", "next"), ("segment_ms", 10), ("wait", 2),
+               ("load", 0, np.array([[40, -20, 5, 0]] * 3), None),
+               ("command", 1, 0, 3, first, "here", "next"), ("wait", 3)]
+    if first & 1:
+        session += [("load", 1, np.array([[40, -20, 5, 0]] * 2), None), ("command", 1, 1, 2, second, "planned", "next")]
+    differential.check_session(session + [("wait", 120)], Program.load(program_path()))
+
+
 class _EncoderLockstep(differential.Lockstep):
     """The lockstep with the belt encoder's input too: counts fed, or a steady rate, reach both models."""
 

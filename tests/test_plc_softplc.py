@@ -7,7 +7,18 @@ from softplc_pc import Pc, ramp_table
 
 from hil.plc.modbus_server import WriteRefused
 from hil.plc.pulses import SegmentTable
-from hil.plc.registers import BANK_SEGMENTS, FIELDS, PULSE_WINDOW, AxisState, Command, CommandResult, Fault, IoBit
+from hil.plc.registers import (
+    BANK_SEGMENTS,
+    FIELDS,
+    PULSE_WINDOW,
+    START_VALVE_OFF,
+    START_VALVE_ON,
+    AxisState,
+    Command,
+    CommandResult,
+    Fault,
+    IoBit,
+)
 from hil.plc.softplc import Program, ProgramError, SoftPlc, timer_resolution_s
 
 # ---------------------------------------------------------------- instruction semantics
@@ -274,6 +285,29 @@ def test_a_queued_chunk_keeps_the_schedule_of_the_one_before(pc):
     assert pc.at(t0 + 0.1195).status().running_seq == pc.seq
     end = pc.at(t0 + 0.1205).status()
     assert end.positions[0] == 1600 and end.axis_states == (AxisState.STANDSTILL,) * 4
+
+
+def test_a_chunk_flagged_for_the_valve_switches_it_as_it_starts_and_a_queued_one_on_its_boundary(pc):
+    """A grasp or a release chained behind a motion: the valve switches on the scan its chunk takes over, with
+    no command at the boundary."""
+    first = ramp_table([1000, 0, 0, 0], [50, 0, 0, 0], 4)
+    assert pc.start(0, first, continues=True, valve=True) == CommandResult.ACCEPTED
+    t0 = pc.t
+    assert pc.status().valve
+    assert pc.start(1, ramp_table(first.end_counts, [0, 0, 0, 0], 3), valve=False) == CommandResult.ACCEPTED
+    before, after = pc.at(t0 + 0.0395).status(), pc.at(t0 + 0.0405).status()
+    assert before.valve and before.running_seq == pc.seq - 1
+    assert not after.valve and after.running_seq == pc.seq
+    assert not pc.plc.bits["Y"][8]
+
+
+def test_a_start_flagged_valve_on_and_off_is_a_bad_argument_and_switches_nothing(pc):
+    table = ramp_table([1000, 0, 0, 0], [5, 0, 0, 0], 2)
+    pc.load(0, table)
+    result = pc.command(Command.START, arg=0, count=2, flags=START_VALVE_ON | START_VALVE_OFF,
+                        positions=table.start_counts)
+    assert result == CommandResult.BAD_ARGUMENT
+    assert not pc.status().valve and pc.status().axis_states == (AxisState.STANDSTILL,) * 4
 
 
 def test_a_third_chunk_is_refused_while_one_is_queued(pc):

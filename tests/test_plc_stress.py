@@ -118,7 +118,7 @@ if __name__ == "__main__":
     link.call(ops.declare_position, home)
     t = segment_times_s(6.0, segment_ms)[:, None] / 6.0
     samples = home + (10 * t**3 - 15 * t**4 + 6 * t**5) * np.array([0.0, 1.0, 0.0, 0.0])
-    link.call(ops.queue_phases, [], [], [(samples, False, True, 0.0)])
+    link.call(ops.queue_phases, [], [], [(samples, False, 0.0, None)])
     print("moving", flush=True)
     time.sleep(60)
 """

@@ -86,10 +86,35 @@ def test_the_twin_stands_on_the_counters_when_the_valve_opens(default_scenario, 
     assert offset.max() <= SEAL_OFFSET_TOL_RAD, offset
 
 
-def _status_at(counters: np.ndarray, read_s: float) -> PlcStatus:
+@pytest.mark.parametrize("transport", ["tcp", "rtu"])
+def test_the_twin_stands_on_the_counters_when_the_plc_opens_the_valve_behind_the_descent(default_scenario, transport):
+    """The PLC runs the grasp on from the descent and opens the valve as it starts, with no command from the PC:
+    the twin opens its own where the PLC's progress dates the grasp's start, standing on the counters."""
+    scenario = default_scenario.with_updates({"boxes.count": 1})
+    phases = list(plan_scenario(scenario).boxes[0].phases)
+    at = [p.name for p in phases].index("grasp")
+    twin = World(scenario, np.random.default_rng(0), feeder=False)
+    sealed_at: list[np.ndarray] = []  # the twin's joints on the step its valve opened
+    twin.add_step_hook(lambda: None if sealed_at or not twin.suction.valve_on
+                       else sealed_at.append(twin.robot.joint_positions().copy()))
+    with EmulatorProcess(transport) as plc:
+        backend = PlcBackend.connect(scenario, twin, url=plc.url)
+        try:
+            for index, phase in enumerate(phases[:at + 1]):
+                assert backend.execute(phase, then=lookahead(phase, phases[index + 1:])).completed
+            status = backend.link.latest.status
+        finally:
+            backend.close()
+            twin.close()
+    assert status.valve and status.vacuum  # opened by the PLC, the cup sealed
+    offset = np.abs(sealed_at[0] - backend.scale.joints(status.positions))
+    assert offset.max() <= SEAL_OFFSET_TOL_RAD, offset
+
+
+def _status_at(counters: np.ndarray, read_s: float, io: int = 0) -> PlcStatus:
     """A reading of `counters` taken at `read_s` (± 1 ms), nothing else of note."""
     return PlcStatus(version=0, plc_heartbeat=0, fault=Fault.NONE, ack_seq=0, done_seq=0,
-                     cmd_result=CommandResult.ACCEPTED, running_seq=0, segment_index=0, io=IoBit(0),
+                     cmd_result=CommandResult.ACCEPTED, running_seq=0, segment_index=0, io=IoBit(io),
                      queued_seq=0, positions=tuple(int(c) for c in counters),
                      axis_states=(AxisState.DISCRETE_MOTION,) * 4, axis_errors=(Fault.NONE,) * 4,
                      read_at_s=read_s, read_uncertainty_s=0.001)
@@ -119,6 +144,36 @@ def test_a_reading_just_after_the_arm_stops_puts_the_twin_on_the_counters_before
     finally:
         twin.close()
     assert offset.max() <= SEAL_OFFSET_TOL_RAD, offset
+
+
+def test_the_twin_switches_the_valve_where_the_plc_starts_a_dwell_and_an_older_reading_does_not_undo_it(
+        default_scenario):
+    """A grasp dated to start (its first segment `lead_s` after the phase's start) opens the twin's valve on that
+    physics step; a reading taken before it, still showing the valve closed, leaves it open."""
+    scenario = default_scenario.with_updates({"boxes.count": 1})
+    approach, descend, grasp = plan_scenario(scenario).boxes[0].phases[:3]
+    twin = World(scenario, np.random.default_rng(0), feeder=False)
+    try:
+        scale, dt_s, t0_s = PulseScale.from_motors(scenario.motors), scenario.physics.dt_s, twin.time_s
+        follower = TwinFollower(twin, scale, link_t0_s=0.0, start_q=approach.start.q)
+        follower.ran([(approach, 1), (descend, 2), (grasp, 3)])
+        grasp_s, lead_s = approach.duration_s + descend.duration_s, 0.004
+        counters = scale.counts(descend.end.q)
+        progress = {1: PhaseProgress(0.0, True), 2: PhaseProgress(approach.duration_s, True),
+                    3: PhaseProgress(grasp_s, False, lead_s=lead_s)}
+        opened: list[float] = []
+        twin.add_step_hook(lambda: opened.append(twin.time_s - t0_s) if twin.suction.valve_on and not opened else None)
+        before = LinkReport(_status_at(counters, grasp_s - 0.003), progress)
+        after = LinkReport(_status_at(counters, grasp_s + 0.05, IoBit.VALVE), progress)
+        follower.note([before, after])
+        follower.follow()
+        follower.note([LinkReport(_status_at(counters, grasp_s + 0.002), progress)])  # late, taken before the switch
+        follower.follow()
+        still_open = twin.suction.valve_on
+    finally:
+        twin.close()
+    assert abs(opened[0] - (grasp_s + lead_s)) <= dt_s + 1e-9
+    assert still_open
 
 
 # A blend's table cut at its end runs a segment (10 ms) longer on the PLC than its plan: the next phase is dated

@@ -221,14 +221,15 @@ def _tables() -> st.SearchStrategy:
 def actions() -> st.SearchStrategy:
     """One PC action: mostly sound ones, with bad words, odd sequence numbers and faults mixed in."""
     good_start = st.tuples(st.just("command"), st.just(int(Command.START)), st.sampled_from([0, 1]),
-                           st.integers(1, 5), st.sampled_from([0, 0, 1]), st.sampled_from(["here", "planned"]),
+                           st.integers(1, 5), st.sampled_from([0, 0, 1, 4, 8, 5, 9]),
+                           st.sampled_from(["here", "planned"]),
                            st.just("next"))
     odd_command = st.tuples(
         st.just("command"),
         st.sampled_from([int(c) for c in Command] + [0, 9]),
         st.sampled_from([0, 1, 2, 0x8000, 0xFFFF]),
         st.sampled_from([0, 1, 3, 181, 0x8000]),
-        st.sampled_from([0, 1, 2, 0x8001]),
+        st.sampled_from([0, 1, 2, 6, 12, 16, 0x8001]),
         st.sampled_from(["here", "planned", "off"]),
         st.sampled_from(["next", "next", "stale", "zero", "same"]),
     )

@@ -125,7 +125,10 @@ class Backend(Protocol):
         backend prepares them while this one runs (a chain of blends must not wait for the caller).
         `start_at_count`: the phase starts when the belt encoder count, `CellIO.belt_count`, reaches
         this; the arm holds still until then (a phase from rest only). `next_start_at_count`: the
-        first of `then` will be executed with this `start_at_count` (see the module's contract)."""
+        first of `then` will be executed with this `start_at_count` (see the module's contract). A
+        phase that switches the valve (`PhaseProfile.valve_at_start`: the grasp, the release) switches it
+        as it starts; a real-time backend may run such a dwell on from the phase before without waiting for
+        the caller."""
 
     def wait(self, duration_s: float) -> None:
         """Let time pass with the arm holding still."""

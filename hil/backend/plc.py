@@ -373,32 +373,27 @@ def segment_samples(phase: PhaseProfile, segment_ms: int, lead_s: float,
     return q, float(t_s[-1] - phase.duration_s)
 
 
-def _chain_tables(fresh: list[tuple[PhaseProfile, bool]], chain: Sequence[PhaseProfile], segment_ms: int,
-                  lead_s: float) -> tuple[list[tuple[np.ndarray, bool, bool, float]], list[float]]:
-    """The phases `fresh` (the end of `chain`, with whether each is armed) for the link, on one segment grid from
-    `lead_s` into the first: (samples, continues, armed, lead_s) each, and the lead each leaves to the next."""
+def _chain_tables(fresh: Sequence[PhaseProfile], chain: Sequence[PhaseProfile], segment_ms: int,
+                  lead_s: float) -> tuple[list[tuple[np.ndarray, bool, float, bool | None]], list[float]]:
+    """The phases `fresh` (the end of `chain`) for the link, on one segment grid from `lead_s` into the first:
+    (samples, continues, lead_s, valve) each, and the lead each leaves to the next."""
     new, leads_after = [], []
-    for index, (given, armed) in enumerate(fresh, start=len(chain) - len(fresh)):
+    for index, given in enumerate(fresh, start=len(chain) - len(fresh)):
         lead_s = lead_s if given.starts_moving else 0.0
         samples, after_s = segment_samples(given, segment_ms, lead_s, chain[index + 1: index + 2])
-        new.append((samples, given.ends_moving, armed, lead_s))
+        new.append((samples, given.ends_moving, lead_s, given.valve_at_start))
         leads_after.append(lead_s := after_s)
     return new, leads_after
 
 
 def _split_ahead(ahead: list[tuple[PhaseProfile, int]], phase: PhaseProfile, then: Sequence[PhaseProfile]):
-    """The phases given ahead to keep (named again, in place) and to drop, and the new ones with whether
-    each is armed: a phase is armed (may start) only behind an unbroken chain of blends from `phase`."""
+    """The phases given ahead to keep (named again, in place) and to drop, and the new ones."""
     kept = 0
     for given, want in zip(ahead, (phase, *then)):
         if given[0] is not want:
             break
         kept += 1
-    armed, chain = [True], True
-    for before in (phase, *then)[:-1]:
-        chain = chain and before.ends_moving
-        armed.append(chain)
-    return ahead[:kept], ahead[kept:], list(zip((phase, *then)[kept:], armed[kept:]))
+    return ahead[:kept], ahead[kept:], list((phase, *then)[kept:])
 
 
 def _unless_armed_ahead(counted: tuple[int, int] | None, reused: list[tuple[PhaseProfile, int]], phase: PhaseProfile,

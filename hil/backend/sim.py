@@ -81,6 +81,8 @@ class SimBackend:
             return self._ended(phase, self.time_s, np.zeros((0, 4)), np.zeros((0, 4)),
                                f"the belt count did not reach {start_at_count} within {MAX_START_WAIT_S:.0f} s")
         started_s = self.time_s
+        if phase.valve_at_start is not None:
+            self._world.suction.set_valve(phase.valve_at_start)
         first_s = self._dt_s - self._carry_s
         steps = max(int(np.floor((phase.duration_s - first_s) / self._dt_s + _TIME_EPS_S)) + 1, 0)
         times_s = first_s + np.arange(steps) * self._dt_s

@@ -1,7 +1,8 @@
 """The PLC's twin: the pybullet world that lives through the PLC's motion, reading by reading.
 
 The twin is the plant of a PLC run: its joints follow the pulse counters (interpolated along the
-plan over the physics steps between two readings), its vacuum valve follows the PLC's valve output,
+plan over the physics steps between two readings), its vacuum valve follows the PLC's valve output
+(switched by a command, or by a grasp or release as the PLC starts it: where its progress dates that),
 and with the embedded emulator its cup's vacuum switch and its belt's encoder counts are fed back
 into the PLC's inputs.
 """
@@ -31,6 +32,9 @@ UNDATED_READING_S = 0.02
 RECENT_PHASES = 12
 # Below this belt rate a count is too coarse a clock to date a reading by (counts per second).
 _MIN_DATING_RATE_PER_S = 200.0
+# The plan stands still between two times when it moves less than this (rad, or m on Z): a dwell's pose and the
+# end of the move before it may differ in the last bits.
+_STILL_TOL = 1e-9
 # The emulated encoder's rate is set again when the belt's speed moves by more than this share of it.
 _RATE_TOL = 0.01
 
@@ -47,7 +51,9 @@ class TwinFollower:
         self._recent: deque[tuple[PhaseProfile, int]] = deque(maxlen=RECENT_PHASES)
         self._backlog: list[LinkReport] = []  # readings taken and not yet replayed
         self._progress: dict[int, PhaseProgress] = {}  # the phases' progress as the newest reading gives it
-        self._valve_set_s = -np.inf  # link-clock time of the last valve command the twin took
+        self._valve_set_s = -np.inf  # link-clock time of the last valve switch the twin took
+        self._valve_phases: dict[int, bool] = {}  # tickets of phases that switch the valve as they start: to take
+        self._valve_taken = 0  # the last such ticket taken
         self._vacuum_fed: bool | None = None
         counts_per_m = world.conveyor.geometry.encoder_counts_per_m
         self._belt = None if emulator is None else BeltEncoderFeed(emulator, counts_per_m)
@@ -82,6 +88,8 @@ class TwinFollower:
         for phase, ticket in given:
             if all(known != ticket for _, known in self._recent):
                 self._recent.append((phase, ticket))
+            if phase.valve_at_start is not None and ticket > self._valve_taken:
+                self._valve_phases[ticket] = phase.valve_at_start
 
     def note(self, reports: Iterable[LinkReport]) -> None:
         """Readings to replay at the next `follow`."""
@@ -107,8 +115,9 @@ class TwinFollower:
         backlog, self._backlog = self._backlog, []
         for report in backlog:
             self.step_to(self.taken_at_s(report) - self._link_t0_s, report)
-            if report.status.read_at_s >= self._valve_set_s:  # not a reading from before the last command
-                self._world.suction.set_valve(report.status.valve)
+            status = report.status
+            if status.read_at_s - status.read_uncertainty_s >= self._valve_set_s:  # surely after the last switch
+                self._world.suction.set_valve(status.valve)
         self._feed_inputs()
 
     def _feed_inputs(self) -> None:
@@ -125,9 +134,35 @@ class TwinFollower:
         self._belt.feed(conveyor.belt_count(), conveyor.belt_velocity_m_s(), link_s)
 
     def step_to(self, until_s: float, report: LinkReport | None) -> None:
-        """Step the twin's physics from where it is up to backend time `until_s`, toward `report`'s counters."""
+        """Step the twin's physics from where it is up to backend time `until_s`, toward `report`'s counters,
+        switching the valve where a phase that switches it starts on the PLC."""
         if report is None:
             return
+        for at_s, ticket, on in self._valve_switches(until_s):
+            self._step_to(at_s, report)
+            self._world.suction.set_valve(on)
+            self._valve_set_s = at_s + self._link_t0_s
+            self._valve_taken = ticket
+        self._step_to(until_s, report)
+
+    def _valve_switches(self, until_s: float) -> list[tuple[float, int, bool]]:
+        """The valve switches due by backend time `until_s`, in order: (when, ticket, valve), taken off the list.
+        A phase switches it on its first segment's start, as the newest reading dates it."""
+        due = []
+        for ticket in sorted(self._valve_phases):
+            progress = self._progress.get(ticket)
+            if progress is not None and progress.stopped:
+                del self._valve_phases[ticket]  # dropped before it ran
+                continue
+            if progress is None or progress.started_s is None:
+                break  # not dated yet, nor any after it
+            at_s = self._begun_s(progress) + progress.lead_s - self._link_t0_s
+            if at_s > until_s:
+                break
+            due.append((at_s, ticket, self._valve_phases.pop(ticket)))
+        return due
+
+    def _step_to(self, until_s: float, report: LinkReport) -> None:
         steps = int(np.floor((until_s - (self._world.time_s - self._world_t0_s)) / self._world.dt_s + 1e-9))
         if steps <= 0:
             return
@@ -170,7 +205,7 @@ class TwinFollower:
     def _offset_gain(at_reading: np.ndarray, report: LinkReport) -> float:
         """The share of its offset from the counters the twin takes toward `report`, given the plan at the
         earliest and the likeliest time the PLC took it."""
-        if (at_reading[0] == at_reading[1]).all():
+        if np.abs(at_reading[1] - at_reading[0]).max() <= _STILL_TOL:
             # The plan stands still whenever the reading was taken: the counters say where the arm is, however
             # the reading is dated. All of the offset goes, so a cup about to seal stands where the PLC's arm is
             # (an offset taken after the seal would push the box held against the end stop through the rigid
@@ -180,6 +215,14 @@ class TwinFollower:
         # A reading dated no better than this (a reply that came late, or after a retry) says where the arm was,
         # not when: correcting toward it would shake the twin's arm by the motion in that time.
         return TWIN_OFFSET_GAIN if report.status.read_uncertainty_s <= UNDATED_READING_S else 0.0
+
+    def _begun_s(self, progress: PhaseProgress) -> float:
+        """When (link clock) a dated phase began: from its count when it was timed from a start at a belt count."""
+        assert progress.started_s is not None  # dated
+        if progress.counted_from is None:
+            return progress.started_s
+        count, after_s = progress.counted_from
+        return self._count_at_s(count, progress.started_s - after_s, progress.start_uncertainty_s) + after_s
 
     def _planned(self, times_s: np.ndarray) -> np.ndarray | None:
         """The planned joint positions at link-clock `times_s`, from the recent phases as the newest reading dates them
@@ -192,11 +235,7 @@ class TwinFollower:
             progress = self._progress.get(ticket)
             if progress is None or progress.started_s is None or progress.stopped:
                 continue
-            begun_s = progress.started_s
-            if progress.counted_from is not None:
-                count, after_s = progress.counted_from
-                begun_s = self._count_at_s(count, begun_s - after_s, progress.start_uncertainty_s) + after_s
-            t_s = times_s - begun_s
+            t_s = times_s - self._begun_s(progress)
             # A phase ending at rest holds its end until the next one starts; so does one ending moving when
             # the next one is dated to start later (its table was cut at its end: the PLC slowed to its end).
             holds = not phase.ends_moving or dated_after

@@ -118,8 +118,7 @@ class CellActions:
         cell = self._planner.cells[phase.box - 1]
         self.recording.phase(self.io.time_s, phase, feed, cell.index)
         if phase.name == "grasp":
-            self._scorer.grasping()
-            self.io.set_vacuum(True)
+            self._scorer.grasping()  # the backend opens the valve as the phase starts
         elif phase.name == "release":
             self._release(cell)
         flags = self._flags = _PhaseFlags(feed=feed)
@@ -207,8 +206,7 @@ class CellActions:
         return None
 
     def _release(self, cell: Cell) -> None:
-        self._scorer.released(cell)
-        self.io.set_vacuum(False)
+        self._scorer.released(cell)  # the backend closes the valve as the phase starts
         self._watch.carrying = False
         self._placed += 1
         self._release_times_s.append(self.io.time_s)

@@ -64,15 +64,21 @@ class MotionWatch:
 
 
 def lookahead(phase: PhaseProfile, upcoming: Iterable[PhaseProfile]) -> tuple[PhaseProfile, ...]:
-    """What to name as `then` when executing `phase`: the upcoming phases up to the first that ends at rest.
+    """What to name as `then` when executing `phase`: the upcoming phases up to the first that ends at rest, and
+    the grasp or release right behind it.
 
     After a blend that is its whole chain (a real-time backend starts none of it before all of it is
     there). After a phase ending at rest it is the next phase, downloaded ahead and started when executed,
     with the chain it blends into when it is a blend: the next phase's table then ends on the chain's
-    segment grid instead of being cut at its end, which would slow the arm there on the PLC."""
+    segment grid instead of being cut at its end, which would slow the arm there on the PLC. A dwell that
+    switches the valve runs on from the phase before it on a real-time backend (`Backend.execute`): named
+    with that phase's chain, it is queued on the PLC long before the boundary."""
     chain: list[PhaseProfile] = []
     for following in upcoming:
-        chain.append(following)
-        if not following.ends_moving:
+        after_rest = bool(chain) and not chain[-1].ends_moving
+        if after_rest and (following.valve_at_start is None or chain[-1].valve_at_start is not None):
             break
+        chain.append(following)
+        if after_rest:
+            break  # the dwell behind the rest
     return tuple(chain)

@@ -213,6 +213,12 @@ class PhaseProfile:
         return self.name in DWELL_PHASES
 
     @property
+    def valve_at_start(self) -> bool | None:
+        """The vacuum valve as this phase starts: opened for the grasp, closed for the release (None: as it is).
+        Every backend switches it on the phase's own start, so no command is needed at the boundary."""
+        return {"grasp": True, "release": False}.get(self.name)
+
+    @property
     def start(self) -> AxisState:
         """State at t = 0."""
         return AxisState(self.knots_q[0].copy(), self.knots_qd[0].copy(), self.knots_qdd[0].copy())

@@ -43,6 +43,8 @@ from hil.plc.registers import (
     MAX_WRITE_WORDS,
     START_AT_COUNT,
     START_CONTINUES,
+    START_VALVE_OFF,
+    START_VALVE_ON,
     STATUS_FIRST,
     STATUS_WORDS,
     AxisState,
@@ -496,13 +498,16 @@ class PlcClient:
         self.write_words(bank.d, table.words(), kind="table")
 
     def start(self, bank: Bank, table: SegmentTable, *, continues: bool = False,
-              start_at_count: int | None = None) -> PlcStatus:
+              start_at_count: int | None = None, valve: bool | None = None) -> PlcStatus:
         """Run (or queue) a downloaded table; the acknowledging status carries its sequence number in `ack_seq`.
 
         `start_at_count` (at rest only): the PLC starts the table on the first scan where its belt encoder
         count has reached this value (a signed 32-bit difference, so right across the counter's wrap); the
-        target goes out in its own request before the command."""
+        target goes out in its own request before the command. `valve`: the PLC switches its vacuum valve
+        to this on the scan the table starts (None: leaves it)."""
         flags = START_CONTINUES if continues else 0
+        if valve is not None:
+            flags |= START_VALVE_ON if valve else START_VALVE_OFF
         if start_at_count is not None:
             target = (int(start_at_count) + 2**31) % 2**32 - 2**31
             self.write_words(FIELDS["cmd_start_count"].d, int32_to_words([target]), kind="start_count")

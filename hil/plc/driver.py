@@ -29,6 +29,7 @@ unknown and raises; the PLC's watchdog stops the motors on its own if that reque
 
 from __future__ import annotations
 
+import itertools
 import math
 import statistics
 import time
@@ -151,6 +152,9 @@ class PhaseProgress:
     #: For a phase timed from a start at a belt count: (the count the PLC latched on that start's scan,
     #: the seconds from that scan to this phase's start). A clock that knows the belt dates it to a count.
     counted_from: tuple[int, float] | None = None
+    #: Its first segment starts this long after `started_s` (a blend's grid crossed its start earlier): when
+    #: the PLC switches the valve of a phase that switches it.
+    lead_s: float = 0.0
 
 
 @dataclass(eq=False)
@@ -170,6 +174,7 @@ class _Phase:
     start_at_count: int | None = None  # the PLC's belt count to start at (its raw counter), or None
     counted_from: tuple[int, float] | None = None  # as `PhaseProgress.counted_from`, for its first segment
     lead_s: float = 0.0  # its first sample lies this far into it (its blend's grid crossed its start earlier)
+    valve: bool | None = None  # the valve output as it starts (None: left as it is)
 
     @property
     def duration_s(self) -> float:
@@ -182,7 +187,7 @@ class _Phase:
         counted_from = None if self.counted_from is None else (self.counted_from[0],
                                                                self.counted_from[1] - self.lead_s)
         return PhaseProgress(started_s, done, stopped=stopped, start_uncertainty_s=self.start_uncertainty_s,
-                             counted_from=counted_from)
+                             counted_from=counted_from, lead_s=self.lead_s)
 
 
 @dataclass(eq=False)
@@ -221,6 +226,12 @@ class _Chunk:
         """The belt count its first phase waits for, when it begins that phase (a start from rest)."""
         phase = self.pieces[0][0]
         return phase.start_at_count if phase.first_chunk is self else None
+
+    @property
+    def valve(self) -> bool | None:
+        """The valve output as it starts: its first phase's, when it begins that phase."""
+        phase = self.pieces[0][0]
+        return phase.valve if phase.first_chunk is self else None
 
     @property
     def armed(self) -> bool:
@@ -312,11 +323,17 @@ class _Banks:
         # More of the same phase streams behind it, or its last phase blends: an empty queue at its end
         # is then an underrun. Not so for a phase staged ahead of a rest.
         continues = last_phase.continues or bool(self.pending and self.pending[0].pieces[0][0] is last_phase)
-        ack = client.start(BANKS[chunk.bank], chunk.table, continues=continues, start_at_count=chunk.start_at_count)
+        ack = client.start(BANKS[chunk.bank], chunk.table, continues=continues, start_at_count=chunk.start_at_count,
+                           valve=chunk.valve)
         chunk.seq = ack.ack_seq
         self.in_flight.append(chunk)
         if ack.running_seq == ack.ack_seq and ack.waiting:
             chunk.waiting_seen_s = ack.read_at_s - ack.read_uncertainty_s  # started when its count comes
+        elif ack.running_seq == ack.ack_seq and queued_behind:
+            # Sent to queue, but the chunk ahead ended while the PLC checked this one's table: it started from rest
+            # as the check ended, after the command and the end of the chunk ahead, by the time of the answer.
+            not_before_s = max(client.command_at_s or -math.inf, self._end_s(self.last_started))
+            chunk.started_s, chunk.start_uncertainty_s = _start_seen(ack, chunk.table.segment_ms / 1000.0, not_before_s)
         elif ack.running_seq == ack.ack_seq:
             # Started on the scan that took the command (for one to start on a count: the count had passed, and
             # the PLC latched the count of that scan).
@@ -328,6 +345,13 @@ class _Banks:
             chunk.behind = self.last_started
             chunk.date_from_behind()
         self.last_started = chunk
+
+    @staticmethod
+    def _end_s(chunk: _Chunk | None) -> float:
+        """When `chunk` ends, as far as known (-inf: not known)."""
+        if chunk is None or chunk.started_s is None:
+            return -math.inf
+        return chunk.started_s + chunk.table.duration_s
 
     def date_starts(self, status: PlcStatus, segment_s: float, on_dated: Callable[[_Chunk], None]) -> None:
         """Date the chunks running or queued from a poll, in the order they run (a chunk's start dates the one
@@ -481,14 +505,17 @@ class PlcAxisDriver:
 
     # ------------------------------------------------------------ phases
 
-    def begin_phase(self, q_samples, *, continues: bool = False, armed: bool = True, lead_s: float = 0.0) -> int:
+    def begin_phase(self, q_samples, *, continues: bool = False, armed: bool = True, lead_s: float = 0.0,
+                    valve: bool | None = None) -> int:
         """Accept a phase (samples (N+1, 4) at `lead_s` + k × segment time) after those already accepted; returns
         its ticket. (`lead_s`: a blend keeps one segment grid through its chain; its progress is timed from
-        the phase's own start.)
+        the phase's own start.) `valve`: the PLC switches its valve output to this as the phase's first
+        segment starts.
 
         Nothing moves until `service()`; an unarmed phase is only downloaded ahead until `arm`. A
         phase after a blend whose last chunk has not started yet joins that chunk (armed with it),
-        so the PLC runs a blend and what follows it as one table: no boundary that can underrun."""
+        so the PLC runs a blend and what follows it as one table: no boundary that can underrun. A phase
+        that switches the valve begins a chunk of its own (queued behind, it takes over on the boundary)."""
         if self._commanded is None:
             raise PlcError("axis positions unknown: declare_position() first")
         targets = self.scale.counts(np.asarray(q_samples, dtype=float).reshape(-1, len(AXIS_NAMES)))
@@ -502,10 +529,10 @@ class PlcAxisDriver:
             )
         self._check_limits(targets)
         table = segment_table(self._commanded, targets[1:], self.segment_ms)
-        joins = self._banks.can_join(self._phases[-1] if self._phases else None)
+        joins = valve is None and self._banks.can_join(self._phases[-1] if self._phases else None)
         self._tickets += 1
         phase = _Phase(self._tickets, table.n_segments, self.segment_ms / 1000.0, continues, armed or joins,
-                       self._commanded.copy(), lead_s=lead_s)
+                       self._commanded.copy(), lead_s=lead_s, valve=valve)
         self._phases.append(phase)
         self._progress[phase.ticket] = PhaseProgress(None, False)
         self._commanded = table.end_counts
@@ -513,11 +540,15 @@ class PlcAxisDriver:
         return phase.ticket
 
     def arm(self, ticket: int, *, start_at_count: int | None = None) -> None:
-        """Let an accepted phase start (at the next `service()`); a phase already over stays over.
+        """Let an accepted phase start (at the next `service()`), with the chain it runs into: the phases after it
+        that it blends into, and a dwell that switches the valve (the PLC runs a grasp or a release on from the
+        phase before, switching the valve on its own boundary; what follows a dwell waits for its own `arm`,
+        after the caller has checked the seal). A phase already over stays over.
 
         `start_at_count`: the PLC starts it when its belt encoder count (raw, signed 32-bit) reaches this;
         only for a phase that starts from rest and has not been started yet."""
-        for phase in self._phases:
+        phases = list(self._phases)
+        for index, phase in enumerate(phases):
             if phase.ticket == ticket:
                 if start_at_count is not None:
                     chunk = phase.first_chunk
@@ -526,6 +557,10 @@ class PlcAxisDriver:
                                        "for a belt count")
                     phase.start_at_count = int(start_at_count)
                 phase.armed = True
+                for before, after in itertools.pairwise(phases[index:]):
+                    if not (before.continues or after.valve is not None):
+                        break
+                    after.armed = True
                 return
         if ticket not in self._progress:
             raise PlcError(f"phase {ticket} was never accepted")

@@ -59,6 +59,8 @@ from hil.plc.registers import (
     START_AT_COUNT,
     START_CONTINUES,
     START_FLAGS,
+    START_VALVE_OFF,
+    START_VALVE_ON,
     AxisState,
     Command,
     CommandResult,
@@ -70,8 +72,8 @@ from hil.plc.registers import (
     writable_ranges,
 )
 from hil.plc.segment_engine import BeltTrigger, Chunk, SegmentEngine
-from hil.plc.softplc import PROGRAM_PATH, SoftPlc, record_valve_change, vacuum_after_delay
-from hil.plc.softplc_memory import EncoderInput
+from hil.plc.softplc import PROGRAM_PATH, SoftPlc
+from hil.plc.softplc_memory import EncoderInput, VacuumCup
 
 D_WORDS = 12000
 SCAN_TICK_S = 0.005  # how often an idle emulator catches its soft PLC up with the clock
@@ -82,6 +84,7 @@ TIMER_MAX_MS = 32767
 TIE_S = 1e-9  # events this close together happen in one scan, in the program's order
 # While a chunk runs, the program checks a queued START's table this many (count, frequency) pairs per scan.
 CHECK_PAIRS_PER_SCAN = 2
+_VALVE_FLAGS = START_VALVE_OFF | START_VALVE_ON
 
 
 def newer_seq(seq: int, last: int) -> bool:
@@ -154,7 +157,7 @@ class _MailboxWords:
         get = self.get
         bank, count, flags, segment_ms = get("cmd_arg"), get("cmd_count"), get("cmd_flags"), get("segment_ms")
         if (bank >= len(BANKS) or not 1 <= count <= BANK_SEGMENTS or flags & ~START_FLAGS
-                or not 1 <= segment_ms <= MAX_SEGMENT_MS):
+                or flags & _VALVE_FLAGS == _VALVE_FLAGS or not 1 <= segment_ms <= MAX_SEGMENT_MS):
             return CommandResult.BAD_ARGUMENT
         refusal = axes.not_ready(bank, segment_ms)
         if refusal is None and axes.run is not None and flags & START_AT_COUNT:
@@ -169,13 +172,10 @@ class MailboxMachine:
         self._words = _MailboxWords()
         self.d, self.bits = self._words.d, self._words.bits
         self.scan_s = scan_s
-        self.vacuum_delay_s = vacuum_delay_s
         self.now_s = now_s
         self._t0_s = now_s
         self._axes = SegmentEngine(now_s=now_s)
-        self._valve = False
-        self._valve_changes: list[tuple[float, bool]] = []  # (time, state) of the valve output
-        self._vacuum_override: bool | None = None
+        self._cup = VacuumCup(vacuum_delay_s)
         self._estop_ok = True
         # The belt encoder's A/B input; the program counts every edge (x4) from its first scan on.
         self._encoder = EncoderInput()
@@ -238,7 +238,7 @@ class MailboxMachine:
             if not self._estop_ok:
                 self._axes.emergency_stop(self.now_s)
         else:
-            self._vacuum_override = value
+            self._cup.override = value
         self._mirror()
 
     def count_encoder(self, counts: int, now_s: float) -> None:
@@ -256,11 +256,6 @@ class MailboxMachine:
     def belt_count(self) -> int:
         """The belt encoder's high-speed counter (signed 32-bit, a ring counter), at the last advanced time."""
         return (self._encoder.edges(self.now_s) - INT32_MIN) % 2**32 + INT32_MIN
-
-    def _vacuum(self) -> bool:
-        if self._vacuum_override is not None:
-            return self._vacuum_override
-        return vacuum_after_delay(self._valve_changes, self.now_s, self.vacuum_delay_s)
 
     # ------------------------------------------------------------ time
 
@@ -312,7 +307,10 @@ class MailboxMachine:
             elif self._axes.run is not None and self._axes.waiting:
                 self._begin(self._axes.run, t_s)
             else:
+                ending = self._axes.run
                 self._axes.finish_segment(t_s)
+                if self._axes.run is not None and self._axes.run is not ending and not self._axes.ramping:
+                    self._switch_valve(self._axes.run.valve, t_s)  # the queued chunk took over
         self.now_s = max(self.now_s, now_s)
         self._trigger.tested(now_s, input_due=before_rank is not None)
         self._mirror()
@@ -321,6 +319,12 @@ class MailboxMachine:
         self._axes.begin(chunk, now_s)
         self.started_at_s = now_s
         self._trigger.latched = self.belt_count()
+        self._switch_valve(chunk.valve, now_s)
+
+    def _switch_valve(self, on: bool | None, now_s: float) -> None:
+        """The valve output to `on` at `now_s` (None: as it is)."""
+        if on is not None:
+            self._cup.set_valve(on, now_s)
 
     def _watchdog_trip_s(self) -> float | None:
         timeout_ms = min(self._words.get("heartbeat_timeout_ms"), TIMER_MAX_MS)
@@ -397,8 +401,9 @@ class MailboxMachine:
             log.warning("START (seq %d) refused with BAD_ARGUMENT: axis %s would reach %d pulses, outside the "
                         "signed 32-bit range", self._last_cmd_seq, AXIS_NAMES[reach[0]], reach[1])
             return CommandResult.BAD_ARGUMENT
+        valve = {START_VALVE_ON: True, START_VALVE_OFF: False}.get(flags & _VALVE_FLAGS)
         chunk = Chunk(self._last_cmd_seq, bank, table.counts, table.frequencies_hz, segment_ms / 1000.0,
-                      self._words.get_axes("cmd_position"), bool(flags & START_CONTINUES))
+                      self._words.get_axes("cmd_position"), bool(flags & START_CONTINUES), valve)
         if self._axes.run is not None:
             self._axes.queue = chunk
             return CommandResult.ACCEPTED
@@ -430,9 +435,7 @@ class MailboxMachine:
         on = self._words.get("cmd_arg")
         if on not in (0, 1):
             return CommandResult.BAD_ARGUMENT
-        if bool(on) != self._valve:
-            self._valve = bool(on)
-            record_valve_change(self._valve_changes, now_s, self._valve, self.vacuum_delay_s)
+        self._switch_valve(bool(on), now_s)
         return CommandResult.ACCEPTED
 
     # ------------------------------------------------------------ status mirror
@@ -440,8 +443,8 @@ class MailboxMachine:
     def _mirror(self) -> None:
         axes = self._axes
         running = axes.run is not None and not axes.ramping
-        vacuum = self._vacuum()
-        io = (IoBit.VALVE if self._valve else 0) | (IoBit.VACUUM if vacuum else 0)
+        vacuum = self._cup.switch(self.now_s)
+        io = (IoBit.VALVE if self._cup.valve else 0) | (IoBit.VACUUM if vacuum else 0)
         io |= (IoBit.ESTOP_OK if self._estop_ok else 0) | (IoBit.QUEUED if axes.queue is not None else 0)
         io |= IoBit.WAITING if axes.waiting else 0
         self._words.set("plc_heartbeat", int((self.now_s - self._t0_s) / self.scan_s))
@@ -457,7 +460,7 @@ class MailboxMachine:
             self._words.set("axis_error", axes.fault, axis)
         self._words.set("belt_count", self.belt_count())
         self._words.set("start_count", self._trigger.latched)
-        self._words.set_bit("vacuum_valve", self._valve)
+        self._words.set_bit("vacuum_valve", self._cup.valve)
         self._words.set_bit("vacuum_switch", vacuum)
         self._words.set_bit("estop_ok", self._estop_ok)
 

@@ -248,19 +248,20 @@ def last_status(driver: PlcAxisDriver) -> PlcStatus | None:
 
 
 def queue_phases(driver: PlcAxisDriver, reused: list[int], dropped: list[int],
-                 new: list[tuple[np.ndarray, bool, bool, float]], start_at_count: int | None = None,
+                 new: list[tuple[np.ndarray, bool, float, bool | None]], start_at_count: int | None = None,
                  next_start_at_count: int | None = None) -> list[int]:
-    """In one step: drop the phases given ahead that are no longer wanted, arm the first of `reused` (or of
-    `new`), and give each of `new` (samples, continues, armed, lead_s) after them, so the driver has a blend's
-    whole chain before it starts the blend. Returns the tickets of `new`.
+    """In one step: drop the phases given ahead that are no longer wanted, give each of `new` (samples,
+    continues, lead_s, valve) after them, and arm the first of `reused` (or of `new`) with the chain it runs
+    into (`PlcAxisDriver.arm`), so the driver has a blend's whole chain before it starts the blend. Returns the
+    tickets of `new`.
 
     `start_at_count`: the first phase starts (from rest) when the PLC's belt count, its raw counter value,
     reaches this (`PlcAxisDriver.arm`). `next_start_at_count`: the second is armed too, to start from rest
     on that count once the first has ended."""
     for ticket in dropped:
         driver.discard_ahead(ticket)
-    tickets = [driver.begin_phase(samples, continues=continues, armed=armed, lead_s=lead_s)
-               for samples, continues, armed, lead_s in new]
+    tickets = [driver.begin_phase(samples, continues=continues, armed=False, lead_s=lead_s, valve=valve)
+               for samples, continues, lead_s, valve in new]
     placed = (*reused, *tickets)
     if placed:
         driver.arm(placed[0], start_at_count=start_at_count)

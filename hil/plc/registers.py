@@ -219,7 +219,12 @@ START_CONTINUES = 1  # `cmd_flags` bit: more chunks follow this one without a st
 # `cmd_flags` bit: start (at rest only) on the first scan where the belt encoder's counter C251 has reached
 # `cmd_start_count`: (C251 - cmd_start_count) >= 0 as a signed 32-bit difference, right across the wrap.
 START_AT_COUNT = 2
-START_FLAGS = START_CONTINUES | START_AT_COUNT
+# `cmd_flags` bits: switch the vacuum valve Y10 off / on on the scan the chunk starts (a queued chunk: on the
+# boundary it takes over at), so a grasp or a release chained behind a motion needs no command at the boundary.
+# Not both.
+START_VALVE_OFF = 4
+START_VALVE_ON = 8
+START_FLAGS = START_CONTINUES | START_AT_COUNT | START_VALVE_OFF | START_VALVE_ON
 
 
 @dataclass(frozen=True)
@@ -281,7 +286,8 @@ COMMAND_FIELDS: tuple[Field, ...] = (
     Field("cmd_arg", 134, "pc", "START: bank 0/1; VALVE: 1 on, 0 off"),
     Field("cmd_count", 135, "pc", "START: number of segments in the bank"),
     Field("cmd_flags", 136, "pc", "START: bit 0 = more chunks follow (START_CONTINUES), bit 1 = start at "
-          "belt count cmd_start_count (START_AT_COUNT)"),
+          "belt count cmd_start_count (START_AT_COUNT), bit 2 / bit 3 = valve off / on as the chunk starts "
+          "(START_VALVE_OFF / START_VALVE_ON, not both)"),
     Field("cmd_position", 137, "pc", "START: expected start position; SET_POSITION: new position, pulses",
           words=2, count=AXES),
     Field("cmd_seq", 145, "pc", "command sequence number; written last, a change makes the PLC act"),
@@ -401,7 +407,11 @@ PROGRAM_DEVICES: tuple[Pin, ...] = (
     Pin("scratch", "D320", "scratch words for the table check and the ramp arithmetic", span=14),
     Pin("window", "D334", "9 x segment_ms, 9 x segment_ms - 1, 180 x segment_ms, each 32-bit", span=6),
     Pin("segment_count", "D340", "pulse count per axis of the segment being output, 32-bit", span=8),
+    Pin("start_valve", "D348", "a START's valve action (0 none, 1 off, 2 on) and motion flags (bits 0-1): "
+        "cmd_flags / 4 and its remainder", span=2),
     Pin("ramp_base", "D350", "per-axis count the stop ramp starts from, 32-bit", span=8),
+    Pin("queue_valve", "D358", "the queued chunk's valve action (0 none, 1 off, 2 on)"),
+    Pin("run_valve", "D359", "the running chunk's valve action, taken as it starts"),
     Pin("queue_position", "D360", "expected start position of the queued chunk, 32-bit", span=8),
     Pin("segment_frequency", "D370", "pulse frequency per axis of the segment being output, 32-bit", span=8),
     Pin("start_target", "D380", "the waiting chunk's start count, 32-bit", span=2),

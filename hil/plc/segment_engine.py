@@ -32,6 +32,7 @@ class Chunk:
     segment_s: float
     expected_start: np.ndarray
     continues: bool
+    valve: bool | None = None  # the valve output as the chunk starts (None: left as it is)
 
     @property
     def n_segments(self) -> int:

@@ -44,29 +44,17 @@ from hil.plc.softplc_memory import (
     M_FIRST_SCAN,
     DeviceMemory,
     ProgramError,
+    VacuumCup,
     timer_resolution_s,
 )
 
 __all__ = [
     "DEVICE", "INSTRUCTION_US", "PROGRAM_PATH", "Instruction", "Program", "ProgramError", "SoftPlc",
-    "record_valve_change", "timer_resolution_s", "vacuum_after_delay",
+    "timer_resolution_s",
 ]
 
 # Assumption: the fixed part of every scan (I/O refresh, COM ports, housekeeping), µs.
 SCAN_OVERHEAD_US = 150.0
-
-
-def vacuum_after_delay(changes: list[tuple[float, bool]], now_s: float, delay_s: float) -> bool:
-    """The vacuum switch of an emulated cup: the valve's state `delay_s` ago (off before any change)."""
-    seen_s = now_s - delay_s + 1e-9  # a change exactly `delay_s` ago is seen (times are float sums)
-    return next((on for t_s, on in reversed(changes) if t_s <= seen_s), False)
-
-
-def record_valve_change(changes: list[tuple[float, bool]], t_s: float, on: bool, delay_s: float) -> None:
-    """Append a valve change, dropping the ones no switch reading can need any more."""
-    changes.append((t_s, on))
-    while len(changes) > 1 and changes[1][0] <= t_s - delay_s - 1.0:
-        del changes[0]
 
 
 class SoftPlc:
@@ -78,7 +66,6 @@ class SoftPlc:
             raise ValueError(f"scan_s must be positive, got {scan_s}")
         self.program = program if isinstance(program, Program) else Program.load(program)
         self.scan_s = scan_s
-        self.vacuum_delay_s = vacuum_delay_s
         self.memory = DeviceMemory()
         self.d, self.bits = self.memory.d, self.memory.bits
         self.t_value, self.c_value = self.memory.t_value, self.memory.c_value
@@ -90,13 +77,11 @@ class SoftPlc:
         self.last_scan_us = 0.0
         self.max_scan_us = 0.0
         self._scan_us_sum = 0.0
-        self._vacuum_override: bool | None = None
+        self._cup = VacuumCup(vacuum_delay_s)
         self._valve_y = Operand.parse(IO_BY_NAME["vacuum_valve"].operand).number
         self._vacuum_x = Operand.parse(IO_BY_NAME["vacuum_switch"].operand).number
         self._estop_x = Operand.parse(IO_BY_NAME["estop_ok"].operand).number
         self._belt_encoder = self.memory.counters[Operand.parse(BELT_ENCODER.counter).number]
-        self._valve_on = False
-        self._valve_changes: list[tuple[float, bool]] = []  # (time, state) of the valve output Y10
         self.bits["X"][self._estop_x] = True  # before compiling: edge contacts start from it
         self._estop_changes: list[bool] = []  # E-stop circuit changes not yet seen by a scan
         self._executing = False
@@ -158,10 +143,7 @@ class SoftPlc:
         x = self.bits["X"]
         if self._estop_changes:
             x[self._estop_x] = self._estop_changes.pop(0)
-        if self._vacuum_override is not None:
-            x[self._vacuum_x] = self._vacuum_override
-        else:
-            x[self._vacuum_x] = vacuum_after_delay(self._valve_changes, t_s, self.vacuum_delay_s)
+        x[self._vacuum_x] = self._cup.switch(t_s)
         for channel, (_, flag, position) in zip(self.memory.channels, CHANNELS, strict=True):
             if channel.active:
                 sent = channel.sent(t_s)
@@ -175,9 +157,7 @@ class SoftPlc:
         y = self.bits["Y"]
         for channel, (pulse, _, _) in zip(self.memory.channels, CHANNELS, strict=True):
             y[pulse] = channel.active
-        if y[self._valve_y] != self._valve_on:
-            self._valve_on = y[self._valve_y]
-            record_valve_change(self._valve_changes, t_s, self._valve_on, self.vacuum_delay_s)
+        self._cup.set_valve(y[self._valve_y], t_s)
 
     @property
     def mean_scan_us(self) -> float:
@@ -261,7 +241,7 @@ class SoftPlc:
             # Every change lasts at least one scan: the program sees each one, however quick the next.
             self._estop_changes.append(bool(value))
         else:
-            self._vacuum_override = value
+            self._cup.override = value
 
     def count_encoder(self, counts: int, now_s: float) -> None:
         """The belt moved: `counts` quadrature counts (edges of the A/B pair; negative: backwards) reach the

@@ -100,6 +100,33 @@ class PulseChannel:
         return min(abs(self.count), math.floor(self.frequency_hz * (t_s - self.start_s) + 1e-6))
 
 
+class VacuumCup:
+    """The emulated cup behind the valve output Y10: its vacuum switch X10 follows the valve `delay_s` later, unless
+    an input override holds it."""
+
+    def __init__(self, delay_s: float):
+        self.delay_s = delay_s
+        self.valve = False
+        self.override: bool | None = None
+        self._changes: list[tuple[float, bool]] = []  # (time, state) of the valve output
+
+    def set_valve(self, on: bool, t_s: float) -> None:
+        """The valve output is `on` from `t_s`."""
+        if on == self.valve:
+            return
+        self.valve = on
+        self._changes.append((t_s, on))
+        while len(self._changes) > 1 and self._changes[1][0] <= t_s - self.delay_s - 1.0:
+            del self._changes[0]  # no switch reading can need it any more
+
+    def switch(self, t_s: float) -> bool:
+        """The vacuum switch at `t_s`: the override, else the valve's state `delay_s` ago (off before any change)."""
+        if self.override is not None:
+            return self.override
+        seen_s = t_s - self.delay_s + 1e-9  # a change exactly `delay_s` ago is seen (times are float sums)
+        return next((on for change_s, on in reversed(self._changes) if change_s <= seen_s), False)
+
+
 class EncoderInput:
     """An A/B input pair as the plant drives it: the edges fed so far (signed, + while A leads B), and
     a steady rate of edges on top from a given time (an emulated belt)."""

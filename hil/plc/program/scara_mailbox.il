@@ -9,7 +9,8 @@
 ; D126-D127 belt_count (32-bit: the belt encoder's high-speed counter C251, A/B phase on X0/X1),
 ; D128-D129 start_count (32-bit: C251 on the scan the last chunk started from rest).
 ; Command words (PC writes): D130 pc_heartbeat, D131 heartbeat_timeout_ms, D132 segment_ms,
-; D133 cmd_code, D134 cmd_arg, D135 cmd_count, D136 cmd_flags, D137-D144 cmd_position,
+; D133 cmd_code, D134 cmd_arg, D135 cmd_count, D136 cmd_flags (START: bit 0 more chunks follow, bit 1
+; start at belt count, bit 2 valve off / bit 3 valve on as the chunk starts), D137-D144 cmd_position,
 ; D145 cmd_seq (written last: a change makes the program act); D98-D99 cmd_start_count (32-bit,
 ; written before a START flagged "at belt count": the chunk starts once C251 - D98 >= 0).
 ; Segment banks: bank 0 D4100-D6979, bank 1 D7100-D9979; 180 segments of 16 words:
@@ -239,10 +240,13 @@ OR> D134 K1
 OR< D135 K1
 OR> D135 K180
 OR< D136 K0
-OR> D136 K3
+OR> D136 K11
 OR< D132 K1
 OR> D132 K100
 CJ P19
+; D348 the valve action (0 none, 1 off, 2 on: flag bits 2-3), D349 the motion flags (bits 0-1)
+LD M1000
+DIV D136 K4 D348
 LD M1000
 MOV K3 D319
 LD M202
@@ -266,7 +270,7 @@ LD M200
 AND<> D132 D312
 ORB
 LD M200
-AND>= D136 K2
+AND>= D349 K2
 ORB
 CJ P19
 ; window constants for this segment time: 9 x ms, 9 x ms - 1, 180 x ms (the pulse window is 0.9)
@@ -281,14 +285,15 @@ MOV K0 D319
 SUB D332 K4100 D316
 ADD D135 D135 D317
 MOV D135 D333
-MOV D136 D309
+MOV D349 D309
+MOV D348 D358
 DMOV D137 D360
 DMOV D139 D362
 DMOV D141 D364
 DMOV D143 D366
 SET M207
 ; the start count of a START at rest flagged "at belt count" (a waiting chunk keeps its own)
-LD>= D136 K2
+LD>= D349 K2
 DMOV D98 D380
 LD M200
 CJ P19
@@ -363,6 +368,7 @@ LD M1000
 MOV D332 D303
 MOV D333 D304
 MOV D309 D305
+MOV D358 D359
 MOV D300 D106
 MOV D132 D312
 MOV K0 D107
@@ -373,6 +379,7 @@ SUB D309 K2 D305
 SET M208
 LD< D309 K2
 DMOV C251 D128
+CALL P35
 CALL P20
 P9
 LD M1000
@@ -570,9 +577,11 @@ LD M1000
 MOV D307 D303
 MOV D308 D304
 MOV D309 D305
+MOV D358 D359
 MOV D109 D106
 MOV K0 D109
 MOV K0 D107
+CALL P35
 ; the queued chunk's clock starts at the boundary just passed (a late scan never shifts the schedule)
 SUB T246 D310 T246
 SET M205
@@ -611,7 +620,18 @@ LD M1000
 RST M208
 RST T246
 DMOV C251 D128
+CALL P35
 CALL P20
+SRET
+;
+; ================================================================ P35: a chunk starts: its valve action
+; on the scan its first segment starts (a queued chunk: on the boundary it takes over at), so the valve
+; switches at a planned instant of the motion, with no command at the boundary
+P35
+LD= D359 K1
+RST Y10
+LD= D359 K2
+SET Y10
 SRET
 ;
 ; ================================================================ P30: ramp counts and frequencies into D340/D370
