@@ -374,6 +374,18 @@ class _Banks:
         self.last_started = None
 
 
+def _check_limits(targets: np.ndarray, limits: tuple[np.ndarray, np.ndarray] | None, scale: PulseScale) -> None:
+    """Raise PlanningError when a target (counts) lies outside the axes' `limits` (lower, upper counts)."""
+    if limits is None:
+        return
+    lower, upper = limits
+    outside = np.argwhere((targets < lower) | (targets > upper))
+    if len(outside):
+        sample, axis = outside[0]
+        q = scale.joints(targets[sample])[axis]
+        raise PlanningError(f"sample {sample}: axis {AXIS_NAMES[axis]} at {q:.4f} is outside its joint limits")
+
+
 def _start_seen(status: PlcStatus, segment_s: float, waiting_seen_s: float | None) -> tuple[float, float]:
     """When a chunk seen running at segment `segment_index` began, and within ± what: `segment_index`
     segments before the reading plus part of one (half a segment is the best estimate of that part), and
@@ -490,7 +502,7 @@ class PlcAxisDriver:
     def declare_position(self, q) -> PlcStatus:
         """Tell the PLC the axes are at joint positions `q` (after homing); they become the commanded ones."""
         counts = self.scale.counts(np.asarray(q, dtype=float).reshape(len(AXIS_NAMES)))
-        self._check_limits(counts[None, :])
+        _check_limits(counts[None, :], self.limits, self.scale)
         self._status = self.client.set_position(counts)
         self._adopt(self._status)
         return self._status
@@ -527,7 +539,7 @@ class PlcAxisDriver:
             raise PlanningError(
                 f"starts {int(offset[axis])} pulses away from the commanded position on axis {AXIS_NAMES[axis]}"
             )
-        self._check_limits(targets)
+        _check_limits(targets, self.limits, self.scale)
         table = segment_table(self._commanded, targets[1:], self.segment_ms)
         joins = valve is None and self._banks.can_join(self._phases[-1] if self._phases else None)
         self._tickets += 1
@@ -588,16 +600,6 @@ class PlcAxisDriver:
     def all_progress(self) -> dict[int, PhaseProgress]:
         """A copy of the progress of the queued and the last finished phases, by ticket."""
         return dict(self._progress)
-
-    def _check_limits(self, targets: np.ndarray) -> None:
-        if self.limits is None:
-            return
-        lower, upper = self.limits
-        outside = np.argwhere((targets < lower) | (targets > upper))
-        if len(outside):
-            sample, axis = outside[0]
-            q = self.scale.joints(targets[sample])[axis]
-            raise PlanningError(f"sample {sample}: axis {AXIS_NAMES[axis]} at {q:.4f} is outside its joint limits")
 
     def service(self) -> PlcStatus:
         """Heartbeat, poll, and feed the next chunk when a bank is free; raises on a lost link.
