@@ -47,8 +47,9 @@ from hil.vision.detect import detect
 # On a real-time backend a meeting starts this long after it is planned (s), on the belt count the box is
 # then at: handing its phases to the PLC must fit in it (README "Conveyor tracking").
 START_LEAD_S = 0.3
-# Of that lead, what must be left once the meeting is planned (s): the valve command and the download of the
-# meeting's tables come after the planning. A PC slower than this loses the box, never the meeting's timing.
+# Of that lead, what must be left once the meeting is planned (s): the download of the meeting's tables, and of a
+# lift off the stack once the release before it has ended, come after the planning. A PC slower than this loses
+# the box, never the meeting's timing.
 HAND_OVER_S = 0.1
 # The phases during which the arm follows the box on the belt (the belt speed is watched).
 FOLLOW_PHASES = ("descend_pick", "grasp", "lift_pick")
@@ -223,20 +224,20 @@ class TrackingCellRun(CellRun):
 
     def _lift_into_meeting(self) -> CellState | None:
         """On a real-time backend, with the box down on the stack and the next one seen: plan that box's meeting
-        from the lift off the stack, then release and lift. The lift is handed to the PLC with the release, to
-        start on the belt count `START_LEAD_S` plus the release's dwell after the planning (the PC's handing
-        over, valve command included, then the dwell), with the whole meeting downloaded behind it, and runs on
-        into the meeting without stopping; no command is needed at the boundary, so the PC's latency there
-        cannot make the meeting late. A box the window cannot serve is written off, and the lift ends at rest
-        as usual."""
+        from the lift off the stack, then lift. The PLC runs the release on from the descent (it switches the
+        valve itself), so it is under way already; the lift is handed over to start on the belt count
+        `START_LEAD_S` after the planning (the release has long ended by then), with the whole meeting
+        downloaded behind it, and runs on into the meeting without stopping; no command is needed at the
+        boundary, so the PC's latency there cannot make the meeting late. A box the window cannot serve is
+        written off, and the lift ends at rest as usual."""
         release, _ = self._phases
         sighting = self._queue.popleft()
         lift = self._tracker.lift_off_stack(release.box, release.end, at_rest=False)
         belt = self._belt_now()
-        start_count, start_s = self._start_lead(belt, release.duration_s)
+        start_count, start_s = self._start_lead(belt)
         plan = self._plan_meeting(sighting, release.box + 1, lift.end, start_s + lift.duration_s, belt,
                                   from_rest=False)
-        if plan is None or not self._in_time(sighting, belt, start_count, release.duration_s):
+        if plan is None or not self._in_time(sighting, belt, start_count):
             return None
         assert self._box is not None  # PLACING follows a pick
         feed, chain = self._box.feed, lookahead(lift, plan.plan.phases)
@@ -288,21 +289,19 @@ class TrackingCellRun(CellRun):
         box's position must come from the same count."""
         return _BeltReading(self.io.time_s, self.io.belt_count(), self.io.belt_speed_m_s())
 
-    def _start_lead(self, belt: _BeltReading, then_s: float = 0.0) -> tuple[int, float]:
-        """The belt count `START_LEAD_S` after `belt`, and `then_s` more (the arm is busy with what the PLC runs
-        after the PC's handing over), and the plant time the belt gets there."""
+    def _start_lead(self, belt: _BeltReading) -> tuple[int, float]:
+        """The belt count `START_LEAD_S` after `belt`, and the plant time the belt gets there."""
         counts_per_s = belt.counts_per_s(self._conveyor.encoder_counts_per_m)
-        start_count = belt.count + math.ceil((START_LEAD_S + then_s) * counts_per_s)
+        start_count = belt.count + math.ceil(START_LEAD_S * counts_per_s)
         return start_count, belt.time_s + (start_count - belt.count) / counts_per_s
 
-    def _in_time(self, sighting: TrackedSighting, planned_at: _BeltReading, start_count: int,
-                 then_s: float = 0.0) -> bool:
-        """True when, planned, the meeting starting on `start_count` (`then_s` after the PC's part ends) can still
-        be handed over: `HAND_OVER_S` of its lead left on the belt's own count. Otherwise the box is written off:
-        a meeting started late would come down where the box was."""
+    def _in_time(self, sighting: TrackedSighting, planned_at: _BeltReading, start_count: int) -> bool:
+        """True when, planned, the meeting starting on `start_count` can still be handed over: `HAND_OVER_S` of its
+        lead left on the belt's own count. Otherwise the box is written off: a meeting started late would come
+        down where the box was."""
         counts_per_s = planned_at.counts_per_s(self._conveyor.encoder_counts_per_m)
         now = self.io.belt_count()
-        left_s = (start_count - now) / counts_per_s - then_s
+        left_s = (start_count - now) / counts_per_s
         if left_s >= HAND_OVER_S:
             return True
         took_s = (now - planned_at.count) / counts_per_s
