@@ -15,6 +15,7 @@ import numpy as np
 from hil.planning.pallet import Cell
 from hil.recording import NullRecorder, Recorder
 from hil.report import Fault, RunReport
+from hil.sim.boxes import Box
 from hil.sim.stack import BoxMetrics, Placement, measure_stack
 from hil.sim.world import World
 from hil.units import rad_to_deg
@@ -27,6 +28,8 @@ class Evaluator:
         self._world, self.report, self._recorder = world, report, recorder
         self.placements: list[Placement] = []
         self._seal_watched = self._awaiting_seal = False  # the pick error is measured at the seal
+        self._last_held: Box | None = None  # the box the cup held last since the grasp: it lands when let go
+        self._since_grasp = False  # between a grasp and its release
 
     @property
     def placed_numbers(self) -> set[int]:
@@ -56,14 +59,16 @@ class Evaluator:
         if not self._seal_watched:
             self._seal_watched = True
             self._world.add_step_hook(self._on_step)
-        self._awaiting_seal = True
+        self._awaiting_seal, self._last_held, self._since_grasp = True, None, True
 
     def _on_step(self) -> None:
-        if not self._awaiting_seal:
+        if not self._since_grasp:
             return
-        suction = self._world.suction
-        held = suction.held_box
+        held = self._world.suction.held_box
         if held is None:
+            return
+        self._last_held = held
+        if not self._awaiting_seal:
             return
         self._awaiting_seal = False
         cup = np.asarray(self._world.robot.cup_pose().position_m)
@@ -71,10 +76,13 @@ class Evaluator:
         self.report.pick_errors_m.append(math.hypot(*(box[:2] - cup[:2])))
 
     def released(self, cell: Cell) -> None:
-        """The cup lets go over `cell`: the box it holds (if any) is the one that lands there."""
-        held = self._world.suction.held_box
+        """The cup lets go over `cell`: the box it holds (if any) is the one that lands there. On a PLC the twin may
+        have let go already (the PLC runs the release on from the descent, the twin replays it when it can): the
+        box it held last since the grasp, then."""
+        held = (self._world.suction.held_box or self._last_held) if self._since_grasp else None
         if held is not None:
             self.placements.append(Placement(box=held, cell=cell))
+        self._last_held, self._since_grasp = None, False
         self.report.boxes_placed = len(self.placements)
 
     def judge(self, settle_s: float, settle: Callable[[float], None]) -> None:

@@ -73,7 +73,7 @@ def _queue_at(driver, scenario, target: int):
     """A phase from home, armed to start at belt count `target`; its ticket and end counts."""
     q0 = home_q(scenario)
     samples = quintic(q0, q0 + [-0.02, 0.3, -0.2, 0.4], 0.3)
-    (ticket,) = link.queue_phases(driver, [], [], [(samples, False, 0.0, None)], start_at_count=target)
+    (ticket,), _ = link.queue_phases(driver, [], [], [(samples, False, 0.0, None)], start_at_count=target)
     return ticket, driver.scale.counts(samples[-1])
 
 
@@ -359,8 +359,8 @@ def test_a_chain_started_on_a_count_dates_every_chunk_behind_it_from_that_start_
         end_speed, end_q = accel_s * push, speeding[-1]
         braking = end_q + (end_speed * t[:, None] - 0.5 * (np.minimum(t, accel_s) ** 2)[:, None] * push)
         target = _wrapped(_count_now(driver) + 200)
-        first, second = link.queue_phases(driver, [], [], [(speeding, True, 0.0, None), (braking, False, 0.0, None)],
-                                          start_at_count=target)
+        chain = [(speeding, True, 0.0, None), (braking, False, 0.0, None)]
+        (first, second), _ = link.queue_phases(driver, [], [], chain, start_at_count=target)
         _serve_until(driver, lambda s: s.waiting, "waiting")
         emulator.count_encoder(200)
         status = _serve_until(driver, lambda s: driver.progress(second).done, "end of the chain")

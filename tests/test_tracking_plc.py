@@ -39,22 +39,34 @@ def test_the_pick_on_the_embedded_emulator_holds_its_budget_under_cpu_burners(hi
 MEETING_STALL_S = 0.5
 
 
-def test_a_meeting_planned_too_late_for_its_start_count_is_written_off_and_the_run_goes_on(hil, monkeypatch):
-    """A PC that stalls while it plans the meeting of box 2 (planned from the lift off box 1's slot) cannot hand
-    it over before its belt count: started late, it would come down where the box was. The box is written off
-    and box 3 is picked; before, the late meeting found no box to seal on and stopped the run."""
+def _stall_the_first_plan_from_the_stack(monkeypatch, stall_s: float) -> list:
+    """Stall the first meeting planned from the lift off the stack for the PLC by `stall_s`; the calls made (its
+    planner stops after each place; the dry run in simulation before it does not)."""
     plan_tracked, calls = TrackingPlanner.plan_tracked, []
 
     def stalled_from_the_stack(self, *args, from_rest: bool, **kwargs):
-        # The meetings planned from the lift off the stack for the PLC (its planner stops after each place;
-        # the dry run in simulation before it does not).
         if not from_rest and self.rest_after_place:
             calls.append(None)
             if len(calls) == 1:
-                spin(MEETING_STALL_S)
+                spin(stall_s)
         return plan_tracked(self, *args, from_rest=from_rest, **kwargs)
 
     monkeypatch.setattr(TrackingPlanner, "plan_tracked", stalled_from_the_stack)
+    return calls
+
+
+def _with_the_arm_down(monkeypatch):
+    """Have the cell plan each meeting from the stack only once the arm is down (`_lift_into_meeting`)."""
+    monkeypatch.setattr(TrackingCellRun, "_meet_from_the_descent", lambda self: None)
+
+
+def test_a_meeting_planned_too_late_for_its_start_count_is_written_off_and_the_run_goes_on(hil, monkeypatch):
+    """A PC that stalls while it plans the meeting of box 2 (planned from the lift off box 1's slot, the arm
+    down) cannot hand it over before its belt count: started late, it would come down where the box was. The
+    box is written off and box 3 is picked; before, the late meeting found no box to seal on and stopped the
+    run."""
+    _with_the_arm_down(monkeypatch)
+    _stall_the_first_plan_from_the_stack(monkeypatch, MEETING_STALL_S)
     result = hil("run", "tracking", "--boxes", BOXES, "--backend", "plc", "--no-record", json=True)
     faults = result.data["faults"]
     assert [(f["box"], f["kind"], f["recovery"]) for f in faults] == [(2, "box_missed", "skip")], faults
@@ -68,6 +80,7 @@ def test_a_meeting_that_reaches_the_plc_after_its_start_count_is_stopped_before_
     command or download), the lift off box 1's slot into box 2's meeting starts on the PLC after its count.
     The backend sees that from the count the PLC latched at the start and stops the arm as it leaves the stack;
     before, the meeting ran on and came down behind box 2 (no seal)."""
+    _with_the_arm_down(monkeypatch)
     in_time, calls = TrackingCellRun._in_time, []
 
     def stalled_after(self, *args, **kwargs):
@@ -78,6 +91,45 @@ def test_a_meeting_that_reaches_the_plc_after_its_start_count_is_stopped_before_
         return on_time
 
     monkeypatch.setattr(TrackingCellRun, "_in_time", stalled_after)
+    result = hil("run", "tracking", "--boxes", BOXES, "--backend", "plc", "--no-record", json=True)
+    faults = result.data["faults"]
+    assert result.code != 0
+    assert [(f["box"], f["kind"], f["recovery"]) for f in faults] == [(1, "motion_fault", "stop")], faults
+    assert faults[0]["detail"].startswith("lift_place: started") and "after its start count" in faults[0]["detail"]
+    assert result.data["boxes_placed"] == 1 and result.data["stack_valid"]
+
+
+# Longer than a meeting planned before the descent may take: the release (0.1 s) and the lift's margin.
+EARLY_STALL_S = 0.15
+
+
+def test_a_meeting_planned_too_slowly_before_the_descent_is_planned_again_with_the_arm_down(hil, monkeypatch):
+    """Box 2's meeting, planned before box 1 comes down on the stack, takes so long that the lift off the stack
+    could no longer be handed over behind the release: the cell hands nothing over and plans the box again once
+    the arm is down (a lift handed over late would have been stopped on the PLC, and the run with it). Whether
+    box 2 still fits the window then depends on how busy the PC is; box 3 is picked either way."""
+    calls = _stall_the_first_plan_from_the_stack(monkeypatch, EARLY_STALL_S)
+    result = hil("run", "tracking", "--boxes", BOXES, "--backend", "plc", "--no-record", json=True)
+    faults = result.data["faults"]
+    assert [(f["box"], f["kind"], f["recovery"]) for f in faults] in ([], [(2, "box_missed", "skip")]), faults
+    assert result.data["boxes_placed"] == 3 - len(faults) and result.data["stack_valid"]
+    assert len(calls) >= 2  # box 2 twice: before the descent, then with the arm down
+    assert result.data["pick_error_mm"]["max"] <= PICK_ERROR_MM
+
+
+def test_a_meeting_handed_over_late_from_before_the_descent_is_stopped_before_it_comes_down(hil, monkeypatch):
+    """Planned before the descent and in time, but handed over after a stall: the lift off box 1's slot starts on
+    the PLC after its count, and the backend stops the arm as it leaves the stack (see the test above for the
+    meeting planned with the arm down)."""
+    hand_over, calls = TrackingCellRun._hand_over, []
+
+    def stalled_first(self, *args, **kwargs):
+        calls.append(None)
+        if len(calls) == 1:
+            spin(MEETING_STALL_S)
+        return hand_over(self, *args, **kwargs)
+
+    monkeypatch.setattr(TrackingCellRun, "_hand_over", stalled_first)
     result = hil("run", "tracking", "--boxes", BOXES, "--backend", "plc", "--no-record", json=True)
     faults = result.data["faults"]
     assert result.code != 0

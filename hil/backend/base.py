@@ -28,6 +28,8 @@ Contract, the same for every backend:
   from rest): `next` is to start when the belt count reaches n, as soon as `phase` has ended,
   whenever the caller gets to it; execute it next with `start_at_count=n`. A real-time backend
   hands the start to the PLC with `phase`, so the caller's latency at the boundary cannot make it late.
+  `next` is the first of `then` that `phase` does not run into: a grasp or a release right after
+  `phase` runs on from it (it switches the valve as it starts), so `next` may come after that dwell.
 - `wait(duration_s)` lets time pass with the arm holding still: physics steps in simulation, a
   heartbeat-keeping sleep against a PLC.
 Units: z in metres, j1..j3 in radians, times in seconds; joint order (z, j1, j2, j3).
@@ -129,6 +131,10 @@ class Backend(Protocol):
         phase that switches the valve (`PhaseProfile.valve_at_start`: the grasp, the release) switches it
         as it starts; a real-time backend may run such a dwell on from the phase before without waiting for
         the caller."""
+
+    def hand_over_s(self) -> float:
+        """The longest it takes to start the next motion from rest once the motion before it has ended (0 in
+        simulation): how far a start at a belt count must lie behind that end."""
 
     def wait(self, duration_s: float) -> None:
         """Let time pass with the arm holding still."""

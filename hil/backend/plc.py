@@ -102,19 +102,15 @@ class PlcBackend:
         `reset_fault`. `on_traffic` sees every Modbus request (kind, latency) for the recording; it
         is called in this process, as the link's reports are read."""
         owned: EmulatorProcess | None = None
-        if url is None:
-            emulator = owned = EmulatorProcess("tcp").start()
-            url = emulator.url
-        link = None
-        try:
+        with contextlib.ExitStack() as on_failure:  # closes what was opened, unless all went well
+            if url is None:
+                emulator = owned = on_failure.enter_context(EmulatorProcess("tcp"))
+                url = emulator.url
             link, segment_ms, timing = _open_link(scenario, twin, url, allow_hardware, reset_fault, on_traffic)
+            on_failure.callback(link.close)
             backend = cls(link, twin, segment_ms=segment_ms, timing=timing, emulator=emulator,
                           late_start_counts=round(LATE_START_MM * scenario.conveyor.encoder_counts_per_mm))
-        except BaseException:
-            for part in (link, owned):
-                if part is not None:
-                    part.close()
-            raise
+            on_failure.pop_all()
         backend._owned_emulator = owned
         return backend
 
@@ -174,24 +170,24 @@ class PlcBackend:
 
     def _queue(self, phase: PhaseProfile, then: Sequence[PhaseProfile], start_at_count: int | None,
                next_start_at_count: int | None = None) -> int:
-        """Arm `phase` on the link (the one given ahead, or a new one; at the PLC's raw belt count
-        `start_at_count`) and give `then` ahead, the first of them armed for `next_start_at_count` when
-        given; returns the ticket. All in one call, so the link has a blend's whole chain before it
-        starts the blend. Phases given ahead before and named again keep their place; the others are dropped."""
+        """Arm `phase` on the link (given ahead, or new; at the PLC's raw belt count `start_at_count`) and give
+        `then` ahead, the first after the chain `phase` runs into armed for `next_start_at_count`; returns the
+        ticket. All in one call, so the link has a blend's whole chain before it starts the blend. Phases given
+        ahead before and named again keep their place; the others are dropped."""
         ahead, self._ahead = self._ahead, []
         reused, dropped, fresh = _split_ahead(ahead, phase, then)
         counted, self._counted_ahead = self._counted_ahead, None
         start_at_count = _unless_armed_ahead(counted, reused, phase, start_at_count)
         lead_s = self._lead_after_s.get(reused[-1][1] if reused else self._last_ticket, 0.0)
         new, leads_after = _chain_tables(fresh, (phase, *then), self.segment_ms, lead_s)
-        tickets = self.link.call(ops.queue_phases, [t for _, t in reused], [t for _, t in dropped], new,
-                                 start_at_count, next_start_at_count)
+        tickets, counted_ticket = self.link.call(ops.queue_phases, [t for _, t in reused], [t for _, t in dropped],
+                                                 new, start_at_count, next_start_at_count)
         self._lead_after_s.update(zip(tickets, leads_after))
         placed = [*(t for _, t in reused), *tickets]
         self._lead_after_s = {t: self._lead_after_s[t] for t in placed if t in self._lead_after_s}
         self._ahead = list(zip(then, placed[1:]))
-        if next_start_at_count is not None and then:
-            self._counted_ahead = (placed[1], next_start_at_count)
+        if counted_ticket is not None and next_start_at_count is not None:
+            self._counted_ahead = (counted_ticket, next_start_at_count)
         self._last_ticket = placed[0]
         return placed[0]
 
@@ -242,7 +238,7 @@ class PlcBackend:
         if progress is None or progress.started_s is None or report.status.faulted:
             return None
         t_s = report.status.read_at_s - progress.started_s
-        if t_s < 0.0 or (t_s > phase.duration_s and phase.ends_moving):
+        if t_s < 0.0 or (t_s > phase.duration_s and (phase.ends_moving or _begun(report, self._ahead))):
             return None  # the counters still belong to the phase before, or already to the next one
         t_s = min(t_s, phase.duration_s)
         measured = self.scale.joints(report.status.positions)
@@ -253,6 +249,10 @@ class PlcBackend:
             self.on_pulses(twin_s, self.scale.counts(planned), report.status.positions)
         return TrackingSample(time_s=report.status.read_at_s - self._t0_s, t_s=t_s, q_planned=planned,
                               q_measured=measured)
+
+    def hand_over_s(self) -> float:
+        """The link's time to start a chunk of motion once the PLC is at rest (`LinkTiming.hand_over_s`)."""
+        return self.timing.hand_over_s() if self.timing is not None else 2.0 * self.link.poll_s
 
     def set_vacuum(self, on: bool) -> None:
         """Switch the PLC's vacuum valve output (the twin's valve follows it when it reaches the command's time)."""
@@ -384,6 +384,13 @@ def _chain_tables(fresh: Sequence[PhaseProfile], chain: Sequence[PhaseProfile], 
         new.append((samples, given.ends_moving, lead_s, given.valve_at_start))
         leads_after.append(lead_s := after_s)
     return new, leads_after
+
+
+def _begun(report: LinkReport, ahead: list[tuple[PhaseProfile, int]]) -> bool:
+    """True when the first phase given `ahead` had begun when `report` was read: a grasp or a release the PLC runs
+    on from the phase before, whose readings (the valve switched) are no longer the phase before's at rest."""
+    progress = report.progress.get(ahead[0][1]) if ahead else None
+    return progress is not None and progress.started_s is not None and progress.started_s <= report.status.read_at_s
 
 
 def _split_ahead(ahead: list[tuple[PhaseProfile, int]], phase: PhaseProfile, then: Sequence[PhaseProfile]):

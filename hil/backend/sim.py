@@ -68,6 +68,10 @@ class SimBackend:
         robot = self._world.robot
         return JointState(q=robot.joint_positions(), qd=robot.joint_velocities(), time_s=self.time_s)
 
+    def hand_over_s(self) -> float:
+        """Nothing to hand over: simulated time stands still between phases."""
+        return 0.0
+
     def execute(self, phase: PhaseProfile, *, on_sample: SampleHook | None = None,
                 then: Sequence[PhaseProfile] = (), start_at_count: int | None = None,
                 next_start_at_count: int | None = None) -> PhaseResult:

@@ -37,7 +37,7 @@ from hil.errors import PlanningError, UnreachableError
 from hil.geometry import ConveyorGeometry
 from hil.kinematics import ScaraGeometry
 from hil.planning.grasp import PickPose
-from hil.planning.profiles import AxisState
+from hil.planning.profiles import AxisState, PhaseProfile
 from hil.planning.tracking import BeltTrack, OutOfWindow, TrackedPlan, TrackingPlanner
 from hil.recording import NullRecorder, Recorder
 from hil.report import RunReport
@@ -51,6 +51,9 @@ START_LEAD_S = 0.3
 # lift off the stack once the release before it has ended, come after the planning. A PC slower than this loses
 # the box, never the meeting's timing.
 HAND_OVER_S = 0.1
+# A lift off the stack handed over with the descent starts this much later than the release's planned end and
+# the link's hand-over (s): the chain's table ends up to a segment after its plan, and its start is a scan's count.
+LIFT_MARGIN_S = 0.02
 # The phases during which the arm follows the box on the belt (the belt speed is watched).
 FOLLOW_PHASES = ("descend_pick", "grasp", "lift_pick")
 
@@ -70,15 +73,34 @@ class TrackedSighting(Sighting):
 
 @dataclass(frozen=True)
 class _BeltReading:
-    """The plant time, the belt encoder's count and the belt's velocity along X, read together."""
+    """The plant time, the belt encoder's count and the belt's velocity along X, read together (an encoder of
+    `counts_per_m`)."""
 
     time_s: float
     count: int
     velocity_m_s: float
+    counts_per_m: float
 
-    def counts_per_s(self, counts_per_m: float) -> float:
-        """The belt's count rate at this velocity, for an encoder of `counts_per_m`."""
-        return abs(self.velocity_m_s) * counts_per_m
+    @property
+    def counts_per_s(self) -> float:
+        """The belt's count rate at this velocity."""
+        return abs(self.velocity_m_s) * self.counts_per_m
+
+    def after(self, seconds: float, count: int | None = None) -> int:
+        """The belt count `seconds` after this reading (after the count `count`, when given), rounded up."""
+        return (self.count if count is None else count) + math.ceil(seconds * self.counts_per_s)
+
+    def time_at(self, count: int) -> float:
+        """The plant time the belt reaches `count`."""
+        return self.time_s + (count - self.count) / self.counts_per_s
+
+
+def _belt_speed_trip(phase: str, speed_m_s: float, planned_m_s: float, tol: float) -> Trip | None:
+    """The trip of a pick whose belt runs off its planned speed by more than `tol` of it, or None."""
+    if abs(speed_m_s - planned_m_s) <= tol * planned_m_s:
+        return None
+    return Trip("belt_speed_change", f"{phase}: belt encoder {speed_m_s * 1e3:.0f} mm/s, planned "
+                f"{planned_m_s * 1e3:.0f} mm/s (tolerance {tol:.0%}); pick aborted, box written off", lost_box=True)
 
 
 class BeltCamera:
@@ -143,7 +165,9 @@ class TrackingCellRun(CellRun):
         self._belt_camera = BeltCamera(scenario, io, camera, calibration, self._tracker.geometry, self._conveyor)
         self._queue: deque[TrackedSighting] = deque()  # boxes seen and not yet met
         self._tracked: TrackedPlan | None = None  # the box being picked
-        self._met: tuple[TrackedSighting, TrackedPlan] | None = None  # the next meeting, planned with the lift
+        # The next meeting, planned with the lift off the stack, and the chain's start: the lift's count and length.
+        self._met: tuple[TrackedSighting, TrackedPlan, tuple[int, float]] | None = None
+        self._chain_from: tuple[int, float] | None = None  # the running chain's start: a count, and s to the plan
         self._planned_speed_m_s = 0.0  # the belt speed its plan assumes
         self._where = "home"  # "home", "ready" (at rest above the window's start) or "stack" (just off it)
         self._belt_speeds_m_s: list[float] = []
@@ -177,8 +201,8 @@ class TrackingCellRun(CellRun):
         """Run the meeting planned with the lift off the stack, or plan one with the oldest box seen, down to the
         grasp; a box the window cannot serve is written off."""
         if self._met is not None:
-            (met, planned), self._met = self._met, None
-            return self._pick(met, planned, None)
+            (met, planned, chain_from), self._met = self._met, None
+            return self._pick(met, planned, None, chain_from=chain_from)
         while self._queue:
             sighting = self._queue.popleft()
             plan, start_count = self._plan_tracked(sighting)
@@ -186,9 +210,11 @@ class TrackingCellRun(CellRun):
                 return self._pick(sighting, plan, start_count)
         return self._after_motion()
 
-    def _pick(self, sighting: TrackedSighting, plan: TrackedPlan, start_count: int | None) -> CellState:
-        """Run the meeting with `sighting`'s box down to the grasp (from the belt count `start_count` when given)."""
+    def _pick(self, sighting: TrackedSighting, plan: TrackedPlan, start_count: int | None, *,
+              chain_from: tuple[int, float] | None = None) -> CellState:
+        """Run the meeting with `sighting`'s box down to the grasp (from `start_count`, or in a chain `chain_from`)."""
         self._box, self._tracked = sighting, plan
+        self._chain_from = chain_from or (None if start_count is None else (start_count, 0.0))
         self._phases = list(plan.plan.phases)
         self._planned_speed_m_s = plan.rendezvous.belt_speed_m_s
         self.recording.rendezvous(self.io.time_s, plan.rendezvous, sighting.pick.y_m, self._box_top_z_m,
@@ -204,10 +230,12 @@ class TrackingCellRun(CellRun):
         return self._run_box_phases(through="transfer") or CellState.PLACING
 
     def _placing(self) -> CellState:
-        """Down onto the stack, release, and up to the stack's clearance. On a real-time backend with the next box
-        already seen, its meeting is planned before the release (`_lift_into_meeting`)."""
-        stopped = self._run_box_phases(through="descend_place")
-        if stopped is None and self.backend.real_time:
+        """Down onto the stack, release, and up; on a real-time backend with the next box seen, up into its meeting
+        (planned before the descent, `_meet_from_the_descent`, else with the arm down, `_lift_into_meeting`)."""
+        stopped = self._meet_from_the_descent() if self.backend.real_time else None
+        if stopped is None and self._phases:
+            stopped = self._run_box_phases(through="descend_place")
+        if stopped is None and self._phases and self.backend.real_time:
             self._update_signals()
             self._watch_trigger()  # the twin has replayed the descent's last readings since the hook last looked
             if self._queue:
@@ -222,31 +250,63 @@ class TrackingCellRun(CellRun):
         self._on_progress(self._placed, self.scenario.boxes.count, self.io.time_s)
         return CellState.RETURNING
 
+    def _meet_from_the_descent(self) -> CellState | None:
+        """On a real-time backend, with the next box seen before the arm is down: plan its meeting from a lift off
+        the stack that starts where the release (run on from the descent by the PLC) ends, by the chain's plan
+        from its start count, and the link has handed the lift over; hand all three over at once. Nothing is
+        handed over when no box is seen, or the planning took too long for that lift (the box is planned again
+        with the arm down); a box the window cannot serve is written off."""
+        self._update_signals()
+        self._watch_trigger()
+        if not self._queue or self._chain_from is None or self._tracked is None:
+            return None
+        descend, release, _ = self._phases
+        sighting, (count, lead_s) = self._queue.popleft(), self._chain_from
+        phases = self._tracked.plan.phases
+        chain_s = lead_s + sum(p.duration_s for p in phases[:[p.name for p in phases].index(descend.name) + 1])
+        lift = self._tracker.lift_off_stack(release.box, release.end, at_rest=False)
+        belt = self._belt_now()
+        released = belt.after(chain_s + release.duration_s, count)
+        hand_over_s = self.backend.hand_over_s()
+        lift_count = belt.after(hand_over_s + LIFT_MARGIN_S, released)
+        plan = self._plan_meeting(sighting, release.box + 1, lift.end, belt.time_at(lift_count) + lift.duration_s,
+                                  belt, from_rest=False)
+        if plan is None:
+            return None
+        left_s = (lift_count - max(self.io.belt_count(), released)) / belt.counts_per_s
+        if left_s < hand_over_s:  # planned too slowly for this lift: plan it again once the arm is down
+            self._queue.appendleft(sighting)
+            return None
+        return self._hand_over(sighting, plan, lift, lift_count, (descend, release))
+
     def _lift_into_meeting(self) -> CellState | None:
-        """On a real-time backend, with the box down on the stack and the next one seen: plan that box's meeting
-        from the lift off the stack, then lift. The PLC runs the release on from the descent (it switches the
-        valve itself), so it is under way already; the lift is handed over to start on the belt count
-        `START_LEAD_S` after the planning (the release has long ended by then), with the whole meeting
-        downloaded behind it, and runs on into the meeting without stopping; no command is needed at the
-        boundary, so the PC's latency there cannot make the meeting late. A box the window cannot serve is
-        written off, and the lift ends at rest as usual."""
+        """On a real-time backend, with the box down on the stack (the PLC runs the release on) and the next one
+        seen: plan that box's meeting from a lift off the stack on the belt count `START_LEAD_S` after the
+        planning, and hand it over; the PC's latency at the boundary cannot make the meeting late. A box the
+        window cannot serve is written off, and the lift ends at rest as usual."""
         release, _ = self._phases
         sighting = self._queue.popleft()
         lift = self._tracker.lift_off_stack(release.box, release.end, at_rest=False)
         belt = self._belt_now()
-        start_count, start_s = self._start_lead(belt)
-        plan = self._plan_meeting(sighting, release.box + 1, lift.end, start_s + lift.duration_s, belt,
-                                  from_rest=False)
+        start_count = belt.after(START_LEAD_S)
+        plan = self._plan_meeting(sighting, release.box + 1, lift.end, belt.time_at(start_count) + lift.duration_s,
+                                  belt, from_rest=False)
         if plan is None or not self._in_time(sighting, belt, start_count):
             return None
+        return self._hand_over(sighting, plan, lift, start_count, (release,))
+
+    def _hand_over(self, sighting: TrackedSighting, plan: TrackedPlan, lift: PhaseProfile, lift_count: int,
+                   before: tuple[PhaseProfile, ...]) -> CellState | None:
+        """Run `before` with the lift off the stack armed behind for `lift_count`, then the lift into `plan`."""
         assert self._box is not None  # PLACING follows a pick
         feed, chain = self._box.feed, lookahead(lift, plan.plan.phases)
-        self._phases = []
-        stopped = self._run_phase(release, feed, then=(lift, *chain), next_start_at_count=start_count)
+        self._phases, stopped = [], None
+        for index, phase in enumerate(before):
+            stopped = stopped or self._run_phase(phase, feed, then=(*before[index + 1:], lift, *chain),
+                                                 next_start_at_count=lift_count)
+        stopped = stopped or self._run_phase(lift, feed, then=chain, start_at_count=lift_count)
         if stopped is None:
-            stopped = self._run_phase(lift, feed, then=chain, start_at_count=start_count)
-        if stopped is None:
-            self._at, self._met = lift.end, (sighting, plan)
+            self._at, self._met = lift.end, (sighting, plan, (lift_count, lift.duration_s))
         return stopped
 
     def _returning(self) -> CellState:
@@ -272,12 +332,12 @@ class TrackingCellRun(CellRun):
     # ------------------------------------------------------------ pieces
 
     def _plan_tracked(self, sighting: TrackedSighting) -> tuple[TrackedPlan | None, int | None]:
-        """The plan meeting `sighting`'s box from where the arm is now, and the belt count its meeting is to
-        start at (None: at once); no plan when the box is written off (out of the window, or no meeting could
-        be planned). A real-time backend starts the meeting `START_LEAD_S` after it is planned, on the belt
-        count the box is then at: the PLC itself starts it when its encoder count gets there."""
+        """The plan meeting `sighting`'s box from where the arm is now, and the belt count its meeting starts at
+        (None: at once; a real-time backend: `START_LEAD_S` after the planning, on the PLC's own count); no plan
+        when the box is written off (out of the window, or no meeting could be planned)."""
         belt = self._belt_now()
-        start_count, start_s = self._start_lead(belt) if self.backend.real_time else (None, belt.time_s)
+        start_count = belt.after(START_LEAD_S) if self.backend.real_time else None
+        start_s = belt.time_s if start_count is None else belt.time_at(start_count)
         plan = self._plan_meeting(sighting, self._placed + 1, self._at, start_s, belt,
                                   from_rest=self._where != "stack")
         if plan is None or (start_count is not None and not self._in_time(sighting, belt, start_count)):
@@ -287,24 +347,18 @@ class TrackingCellRun(CellRun):
     def _belt_now(self) -> _BeltReading:
         """The plant time, the belt count and the belt's velocity, read once: a meeting's start count and the
         box's position must come from the same count."""
-        return _BeltReading(self.io.time_s, self.io.belt_count(), self.io.belt_speed_m_s())
-
-    def _start_lead(self, belt: _BeltReading) -> tuple[int, float]:
-        """The belt count `START_LEAD_S` after `belt`, and the plant time the belt gets there."""
-        counts_per_s = belt.counts_per_s(self._conveyor.encoder_counts_per_m)
-        start_count = belt.count + math.ceil(START_LEAD_S * counts_per_s)
-        return start_count, belt.time_s + (start_count - belt.count) / counts_per_s
+        return _BeltReading(self.io.time_s, self.io.belt_count(), self.io.belt_speed_m_s(),
+                            self._conveyor.encoder_counts_per_m)
 
     def _in_time(self, sighting: TrackedSighting, planned_at: _BeltReading, start_count: int) -> bool:
         """True when, planned, the meeting starting on `start_count` can still be handed over: `HAND_OVER_S` of its
         lead left on the belt's own count. Otherwise the box is written off: a meeting started late would come
         down where the box was."""
-        counts_per_s = planned_at.counts_per_s(self._conveyor.encoder_counts_per_m)
         now = self.io.belt_count()
-        left_s = (start_count - now) / counts_per_s
+        left_s = (start_count - now) / planned_at.counts_per_s
         if left_s >= HAND_OVER_S:
             return True
-        took_s = (now - planned_at.count) / counts_per_s
+        took_s = (now - planned_at.count) / planned_at.counts_per_s
         self._fault(sighting.feed, "box_missed", f"the meeting took {took_s:.2f} s to plan, leaving "
                     f"{max(left_s, 0.0):.2f} s of its {START_LEAD_S:.1f} s start lead to hand it over (needs "
                     f"{HAND_OVER_S:.1f} s); box written off", recovery="skip")
@@ -380,14 +434,12 @@ class TrackingCellRun(CellRun):
         self._watch_trigger()
         if phase is None or phase.name not in FOLLOW_PHASES or flags.trip is not None:
             return
-        speed, planned = abs(self.io.belt_speed_m_s()), self._planned_speed_m_s
-        tol = self.scenario.conveyor.tracking.speed_tol
-        if abs(speed - planned) > tol * planned:
-            flags.trip = Trip("belt_speed_change", f"{phase.name}: belt encoder {speed * 1e3:.0f} mm/s, planned "
-                              f"{planned * 1e3:.0f} mm/s (tolerance {tol:.0%}); pick aborted, box written off",
-                              lost_box=True)
+        trip = _belt_speed_trip(phase.name, abs(self.io.belt_speed_m_s()), self._planned_speed_m_s,
+                                self.scenario.conveyor.tracking.speed_tol)
+        if trip is not None:
+            flags.trip = trip
             self.backend.stop()
-            self._fault(flags.feed, flags.trip.kind, flags.trip.detail, recovery="skip")
+            self._fault(flags.feed, trip.kind, trip.detail, recovery="skip")
 
     def _may_render(self) -> bool:
         """Frames are taken only at the trigger (`_watch_trigger`), never by the end-stop cell's hook."""

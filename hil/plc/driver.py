@@ -48,6 +48,7 @@ from hil.plc.registers import (
     AXIS_NAMES,
     BANK_SEGMENTS,
     BANKS,
+    CHECK_S_PER_SEGMENT_AT_REST,
     MAX_SEGMENT_MS,
     MAX_WRITE_WORDS,
     SEGMENT_WORDS,
@@ -96,6 +97,13 @@ class LinkTiming:
     poll_s: float
     requested_segment_ms: int
     segment_ms: int
+
+    def hand_over_s(self) -> float:
+        """The longest the link takes to start a chunk of motion from rest once the motion before it has ended:
+        a poll period to see it end, the download of a full chunk and the START, at twice their measured cost
+        (a busy PC), and the PLC's check of that table in the START's scan."""
+        words_s = BANK_SEGMENTS * SEGMENT_WORDS * self.write_s_per_word
+        return 2.0 * (self.poll_s + words_s + self.poll_s_cost) + BANK_SEGMENTS * CHECK_S_PER_SEGMENT_AT_REST
 
     def to_json(self) -> dict:
         """For the run report: milliseconds and the chunk arithmetic."""
@@ -175,6 +183,13 @@ class _Phase:
     counted_from: tuple[int, float] | None = None  # as `PhaseProgress.counted_from`, for its first segment
     lead_s: float = 0.0  # its first sample lies this far into it (its blend's grid crossed its start earlier)
     valve: bool | None = None  # the valve output as it starts (None: left as it is)
+
+    def runs_on_from(self, before: _Phase | None) -> bool:
+        """True when it starts on the PLC right behind `before` (None: a phase already over, its blends armed with
+        it) without being armed itself: `before` blends into it, or it switches the valve (a grasp, a release)."""
+        if self.valve is not None:
+            return True
+        return before.continues if before is not None else self.armed and self.start_at_count is None
 
     @property
     def duration_s(self) -> float:
@@ -374,6 +389,17 @@ class _Banks:
         self.last_started = None
 
 
+def _arm_at(phase: _Phase, start_at_count: int | None) -> None:
+    """Arm `phase`, for a start at the raw belt count `start_at_count` when given (again: the same count)."""
+    if start_at_count is not None and phase.start_at_count != start_at_count:
+        chunk = phase.first_chunk
+        if chunk is None or chunk.pieces[0][0] is not phase or chunk.seq is not None:
+            raise PlcError(f"phase {phase.ticket} does not start from rest or has started: it cannot wait "
+                           "for a belt count")
+        phase.start_at_count = int(start_at_count)
+    phase.armed = True
+
+
 def _check_limits(targets: np.ndarray, limits: tuple[np.ndarray, np.ndarray] | None, scale: PulseScale) -> None:
     """Raise PlanningError when a target (counts) lies outside the axes' `limits` (lower, upper counts)."""
     if limits is None:
@@ -551,31 +577,34 @@ class PlcAxisDriver:
         self._banks.add(phase, table, joins)
         return phase.ticket
 
-    def arm(self, ticket: int, *, start_at_count: int | None = None) -> None:
+    def arm(self, ticket: int, *, start_at_count: int | None = None,
+            next_start_at_count: int | None = None) -> int | None:
         """Let an accepted phase start (at the next `service()`), with the chain it runs into: the phases after it
         that it blends into, and a dwell that switches the valve (the PLC runs a grasp or a release on from the
         phase before, switching the valve on its own boundary; what follows a dwell waits for its own `arm`,
-        after the caller has checked the seal). A phase already over stays over.
+        after the caller has checked the seal); for a phase already over, from its end.
 
-        `start_at_count`: the PLC starts it when its belt encoder count (raw, signed 32-bit) reaches this;
-        only for a phase that starts from rest and has not been started yet."""
-        phases = list(self._phases)
-        for index, phase in enumerate(phases):
-            if phase.ticket == ticket:
-                if start_at_count is not None:
-                    chunk = phase.first_chunk
-                    if chunk is None or chunk.pieces[0][0] is not phase or chunk.seq is not None:
-                        raise PlcError(f"phase {ticket} does not start from rest or has started: it cannot wait "
-                                       "for a belt count")
-                    phase.start_at_count = int(start_at_count)
-                phase.armed = True
-                for before, after in itertools.pairwise(phases[index:]):
-                    if not (before.continues or after.valve is not None):
-                        break
-                    after.armed = True
-                return
-        if ticket not in self._progress:
+        `start_at_count` (a phase from rest, not yet started): the PLC starts it when its belt encoder count (raw,
+        signed 32-bit) reaches this. `next_start_at_count`: the phase after that chain is armed too, to start from
+        rest on that count; returns its ticket."""
+        chain: list[_Phase | None] = [p for p in self._phases if p.ticket >= ticket]
+        if chain and chain[0] is not None and chain[0].ticket == ticket:
+            _arm_at(chain[0], start_at_count)
+        elif ticket in self._progress:
+            chain.insert(0, None)  # over already (a blend's successor was armed with it, at no count)
+        else:
             raise PlcError(f"phase {ticket} was never accepted")
+        for before, after in itertools.pairwise(chain):
+            assert after is not None  # only the phase over stands for itself as None
+            if not after.runs_on_from(before):
+                if next_start_at_count is None:
+                    return None
+                _arm_at(after, next_start_at_count)
+                return after.ticket
+            after.armed = True
+        if next_start_at_count is not None:
+            raise PlcError(f"no phase after phase {ticket}'s chain to start at a belt count")
+        return None
 
     def discard_ahead(self, ticket: int) -> None:
         """Drop phase `ticket`, given ahead and not armed, with any given after it; the commanded position

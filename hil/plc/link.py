@@ -249,25 +249,24 @@ def last_status(driver: PlcAxisDriver) -> PlcStatus | None:
 
 def queue_phases(driver: PlcAxisDriver, reused: list[int], dropped: list[int],
                  new: list[tuple[np.ndarray, bool, float, bool | None]], start_at_count: int | None = None,
-                 next_start_at_count: int | None = None) -> list[int]:
+                 next_start_at_count: int | None = None) -> tuple[list[int], int | None]:
     """In one step: drop the phases given ahead that are no longer wanted, give each of `new` (samples,
     continues, lead_s, valve) after them, and arm the first of `reused` (or of `new`) with the chain it runs
     into (`PlcAxisDriver.arm`), so the driver has a blend's whole chain before it starts the blend. Returns the
-    tickets of `new`.
+    tickets of `new`, and that of the phase armed for `next_start_at_count`.
 
     `start_at_count`: the first phase starts (from rest) when the PLC's belt count, its raw counter value,
-    reaches this (`PlcAxisDriver.arm`). `next_start_at_count`: the second is armed too, to start from rest
-    on that count once the first has ended."""
+    reaches this. `next_start_at_count`: the phase after the chain the first runs into is armed too, to start
+    from rest on that count once the chain has ended."""
     for ticket in dropped:
         driver.discard_ahead(ticket)
     tickets = [driver.begin_phase(samples, continues=continues, armed=False, lead_s=lead_s, valve=valve)
                for samples, continues, lead_s, valve in new]
     placed = (*reused, *tickets)
+    counted = None
     if placed:
-        driver.arm(placed[0], start_at_count=start_at_count)
-    if next_start_at_count is not None:
-        driver.arm(placed[1], start_at_count=next_start_at_count)
-    return tickets
+        counted = driver.arm(placed[0], start_at_count=start_at_count, next_start_at_count=next_start_at_count)
+    return tickets, counted
 
 
 def set_valve(driver: PlcAxisDriver, on: bool) -> tuple[PlcStatus, float | None]:

@@ -225,6 +225,9 @@ START_AT_COUNT = 2
 START_VALVE_OFF = 4
 START_VALVE_ON = 8
 START_FLAGS = START_CONTINUES | START_AT_COUNT | START_VALVE_OFF | START_VALVE_ON
+# A START at rest has its whole table checked in one long scan: this long per segment on a DVP-SV2 (s), from the
+# soft PLC's instruction times (tools/softplc_scan_time.py: 80 ms for 180 segments).
+CHECK_S_PER_SEGMENT_AT_REST = 0.45e-3
 
 
 @dataclass(frozen=True)
