@@ -91,7 +91,12 @@ def test_a_meeting_that_reaches_the_plc_after_its_start_count_is_stopped_before_
         return on_time
 
     monkeypatch.setattr(TrackingCellRun, "_in_time", stalled_after)
-    result = hil("run", "tracking", "--boxes", BOXES, "--backend", "plc", "--no-record", json=True)
+    _stopped_as_it_leaves_the_stack(hil("run", "tracking", "--boxes", BOXES, "--backend", "plc", "--no-record",
+                                        json=True))
+
+
+def _stopped_as_it_leaves_the_stack(result) -> None:
+    """Box 1 placed, and the run stopped because the lift off its slot started on the PLC after its count."""
     faults = result.data["faults"]
     assert result.code != 0
     assert [(f["box"], f["kind"], f["recovery"]) for f in faults] == [(1, "motion_fault", "stop")], faults
@@ -130,12 +135,8 @@ def test_a_meeting_handed_over_late_from_before_the_descent_is_stopped_before_it
         return hand_over(self, *args, **kwargs)
 
     monkeypatch.setattr(TrackingCellRun, "_hand_over", stalled_first)
-    result = hil("run", "tracking", "--boxes", BOXES, "--backend", "plc", "--no-record", json=True)
-    faults = result.data["faults"]
-    assert result.code != 0
-    assert [(f["box"], f["kind"], f["recovery"]) for f in faults] == [(1, "motion_fault", "stop")], faults
-    assert faults[0]["detail"].startswith("lift_place: started") and "after its start count" in faults[0]["detail"]
-    assert result.data["boxes_placed"] == 1 and result.data["stack_valid"]
+    _stopped_as_it_leaves_the_stack(hil("run", "tracking", "--boxes", BOXES, "--backend", "plc", "--no-record",
+                                        json=True))
 
 
 def test_a_trigger_edge_the_sample_hook_missed_is_imaged_at_the_edge_and_met_from_the_stack(hil, monkeypatch):

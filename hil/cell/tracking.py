@@ -90,6 +90,10 @@ class _BeltReading:
         """The belt count `seconds` after this reading (after the count `count`, when given), rounded up."""
         return (self.count if count is None else count) + math.ceil(seconds * self.counts_per_s)
 
+    def left_s(self, start_count: int, now: int, from_count: int | None = None) -> float:
+        """The lead left at the belt count `now` to `start_count` (from `from_count`, when nothing starts sooner)."""
+        return (start_count - (now if from_count is None else max(now, from_count))) / self.counts_per_s
+
     def time_at(self, count: int) -> float:
         """The plant time the belt reaches `count`."""
         return self.time_s + (count - self.count) / self.counts_per_s
@@ -273,8 +277,7 @@ class TrackingCellRun(CellRun):
                                   belt, from_rest=False)
         if plan is None:
             return None
-        left_s = (lift_count - max(self.io.belt_count(), released)) / belt.counts_per_s
-        if left_s < hand_over_s:  # planned too slowly for this lift: plan it again once the arm is down
+        if belt.left_s(lift_count, self.io.belt_count(), released) < hand_over_s:  # plan again with the arm down
             self._queue.appendleft(sighting)
             return None
         return self._hand_over(sighting, plan, lift, lift_count, (descend, release))
@@ -355,7 +358,7 @@ class TrackingCellRun(CellRun):
         lead left on the belt's own count. Otherwise the box is written off: a meeting started late would come
         down where the box was."""
         now = self.io.belt_count()
-        left_s = (start_count - now) / planned_at.counts_per_s
+        left_s = planned_at.left_s(start_count, now)
         if left_s >= HAND_OVER_S:
             return True
         took_s = (now - planned_at.count) / planned_at.counts_per_s
