@@ -71,8 +71,8 @@ def emulator():
 
 
 def test_connect_refuses_a_program_with_another_mailbox_version(emulator):
-    emulator.call(lambda machine, now: machine.d.__setitem__(FIELDS["version"].d, 1))
-    with pytest.raises(PlcError, match="mailbox version 1, expected 2"):
+    emulator.call(lambda machine, now: machine.d.__setitem__(FIELDS["version"].d, MAILBOX_VERSION - 1))
+    with pytest.raises(PlcError, match=f"mailbox version {MAILBOX_VERSION - 1}, expected {MAILBOX_VERSION}"):
         PlcClient(emulator.url).connect()
 
 

@@ -134,6 +134,32 @@ def test_program_and_model_start_a_chunk_on_the_same_scan_at_its_belt_count(star
     assert (latched - start_count - 400) % 2**32 < 2**31  # the chunk started, at or past its count
 
 
+@pytest.mark.parametrize("ahead", [400, 0, -50], ids=["count_after_the_boundary", "count_at_the_boundary",
+                                                     "count_passed_before_the_boundary"])
+def test_program_and_model_start_a_queued_chunk_on_its_count_once_the_chunk_ahead_has_ended(ahead):
+    """A START at a belt count queued behind a running chunk: from that chunk's end it waits for its count, and
+    starts on the scan the counter reaches it (the scan after the boundary when it has already)."""
+    import numpy as np
+
+    session = [("command", 4, 0, 0, 0, "here", "next"), ("segment_ms", 10), ("wait", 2),
+               ("load", 0, np.array([[90, -45, 9, 0]] * 3), None), ("load", 1, np.array([[30, 0, -6, 0]] * 2), None),
+               ("encoder", 1000), ("wait", 2), ("command", 1, 0, 3, 0, "here", "next"), ("wait", 2),
+               ("target", 1000 + ahead), ("wait", 1), ("command", 1, 1, 2, 2, "planned", "next")]
+    for _ in range(30):
+        session += [("wait", 3), ("encoder", 25)]
+    lockstep = _StartAtCountLockstep(Program.load(program_path()))
+    for action in session + [("wait", 60)]:
+        lockstep.apply(action)
+    from hil.plc.registers import FIELDS
+
+    latched = lockstep.plc.d[FIELD_START_COUNT] | lockstep.plc.d[FIELD_START_COUNT + 1] << 16
+    status = lockstep.plc.d[FIELDS["done_seq"].d]
+    assert status == lockstep.seq  # the queued chunk ran to its end
+    assert latched - (1000 + ahead) >= 0  # never before its count
+    if ahead > 0:
+        assert latched - (1000 + ahead) < 25  # on the feed that reached it
+
+
 @pytest.mark.parametrize("ending", [("command", 2, 0, 0, 0, "here", "next"), ("arm", 30), ("estop", False)],
                          ids=["stop", "watchdog", "estop"])
 def test_program_and_model_cancel_a_chunk_waiting_for_its_count_alike(ending):

@@ -11,6 +11,7 @@ from hil.plc.registers import (
     BANKS,
     COMMAND_FIRST,
     FIELDS,
+    MAILBOX_VERSION,
     START_CONTINUES,
     STATUS_FIRST,
     STATUS_WORDS,
@@ -86,7 +87,7 @@ def plc():
 
 def test_power_up_is_disabled_with_version_and_estop_circuit_closed():
     status = Plc().status()
-    assert status.version == 2 and status.axis_states == (AxisState.DISABLED,) * 4
+    assert status.version == MAILBOX_VERSION and status.axis_states == (AxisState.DISABLED,) * 4
     assert IoBit.ESTOP_OK in status.io and status.fault == Fault.NONE
 
 

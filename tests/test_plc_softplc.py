@@ -10,6 +10,7 @@ from hil.plc.pulses import SegmentTable
 from hil.plc.registers import (
     BANK_SEGMENTS,
     FIELDS,
+    MAILBOX_VERSION,
     PULSE_WINDOW,
     START_VALVE_OFF,
     START_VALVE_ON,
@@ -150,7 +151,7 @@ def pc():
 
 def test_power_up_shows_the_programs_version_disabled_axes_and_a_closed_estop_circuit():
     status = Pc().status()
-    assert status.version == 2 and status.axis_states == (AxisState.DISABLED,) * 4
+    assert status.version == MAILBOX_VERSION and status.axis_states == (AxisState.DISABLED,) * 4
     assert IoBit.ESTOP_OK in status.io and status.fault == Fault.NONE
 
 

@@ -8,16 +8,17 @@ from softplc_pc import program_path
 
 from hil.plc.client import PlcClient
 from hil.plc.emulator import EmulatorProcess, EmulatorThread
-from hil.plc.registers import FIELDS
+from hil.plc.registers import FIELDS, MAILBOX_VERSION
 
 
 @pytest.fixture
 def version_7(tmp_path) -> Path:
     """A copy of the shipped program that says mailbox version 7."""
     text = program_path().read_text(encoding="utf-8")
-    assert text.count("MOV K2 D100") == 1
+    shipped = f"MOV K{MAILBOX_VERSION} D100"
+    assert text.count(shipped) == 1
     path = tmp_path / "scara_mailbox_v7.il"
-    path.write_text(text.replace("MOV K2 D100", "MOV K7 D100"), encoding="utf-8")
+    path.write_text(text.replace(shipped, "MOV K7 D100"), encoding="utf-8")
     return path
 
 
@@ -26,7 +27,7 @@ def test_a_program_with_another_mailbox_version_makes_the_run_refuse_the_plc(hil
         result = hil("run", "smoke", "--backend", "plc", "--plc", plc.url, "--no-record", json=True)
     assert result.code == 1
     assert [f["kind"] for f in result.data["faults"]] == ["plc_connect"]
-    assert "mailbox version 7, expected 2" in result.data["faults"][0]["detail"]
+    assert f"mailbox version 7, expected {MAILBOX_VERSION}" in result.data["faults"][0]["detail"]
     assert result.data["boxes_placed"] == 0
 
 
@@ -58,4 +59,4 @@ def test_plc_emulator_refuses_a_program_it_cannot_run(hil, tmp_path):
 
 def test_plc_emulator_serves_the_python_model_with_model(hil):
     result = hil("plc-emulator", "--port", "0", "--duration-s", "0.3", "--model", json=True)
-    assert result.code == 0 and result.data["mailbox_version"] == 2 and "program" not in result.data
+    assert result.code == 0 and result.data["mailbox_version"] == MAILBOX_VERSION and "program" not in result.data

@@ -178,7 +178,8 @@ def test_stop_while_waiting_cancels_the_start_and_nothing_moves(emulator, scenar
         driver.close()
 
 
-def test_a_start_at_count_is_refused_while_a_chunk_runs_but_a_chunk_may_queue_behind_a_waiting_one(emulator, scenario):
+def test_a_start_at_count_is_refused_behind_a_chunk_waiting_for_its_count_but_a_chunk_may_queue_there(emulator,
+                                                                                                        scenario):
     with PlcClient(emulator.url) as client:
         client.configure(segment_ms=10, heartbeat_timeout_ms=0)
         client.set_position([0, 0, 0, 0])
@@ -188,7 +189,7 @@ def test_a_start_at_count_is_refused_while_a_chunk_runs_but_a_chunk_may_queue_be
         assert waiting.waiting and IoBit.WAITING in waiting.io and waiting.running_seq == waiting.ack_seq
         second = SegmentTable(np.array([50, 0, 0, 0]), table.counts, table.frequencies_hz, 10)
         client.write_table(BANKS[1], second)
-        with pytest.raises(PlcRejected) as refused:  # only a START at rest may wait for a count
+        with pytest.raises(PlcRejected) as refused:  # one target word: the waiting chunk's
             client.start(BANKS[1], second, start_at_count=0)
         assert refused.value.result == CommandResult.BAD_ARGUMENT
         queued = client.start(BANKS[1], second)
@@ -343,6 +344,105 @@ def test_the_start_at_count_bench_prints_the_error_in_counts_and_mm(capsys):
     out = capsys.readouterr().out
     assert "belt 150 mm/s" in out and "belt 300 mm/s" in out
     assert "START_AT_COUNT (the PLC's own compare): start error mean" in out and "START timed by the PC" in out
+
+
+def test_a_start_at_count_queued_behind_a_running_chunk_waits_from_its_end_and_starts_on_its_count(emulator):
+    """The lift off the stack behind the release: queued while the chunk ahead runs, it stands still from that
+    chunk's end until the belt count reaches its target, then starts on it."""
+    with PlcClient(emulator.url) as client:
+        client.configure(segment_ms=10, heartbeat_timeout_ms=0)
+        client.set_position([0, 0, 0, 0])
+        steps = 50  # 0.5 s: the START behind it arrives long before it ends, however slow the machine
+        first = SegmentTable(np.zeros(4), np.array([[10, 0, 0, 0]] * steps), np.array([[2000, 0, 0, 0]] * steps), 10)
+        second = SegmentTable(np.array([10 * steps, 0, 0, 0]), first.counts[:5], first.frequencies_hz[:5], 10)
+        client.write_table(BANKS[0], first)
+        client.write_table(BANKS[1], second)
+        running = client.start(BANKS[0], first)
+        target = _wrapped(running.belt_count + 50)
+        queued = client.start(BANKS[1], second, start_at_count=target)
+        assert queued.queued_seq == queued.ack_seq and not queued.waiting
+        deadline_s = time.monotonic() + EVENT_S
+        while not (status := client.read_status()).waiting:
+            assert time.monotonic() < deadline_s, "the queued chunk never took over to wait for its count"
+        for _ in range(WAITING_POLLS):
+            assert status.waiting and status.positions[0] == 10 * steps and status.running_seq == queued.ack_seq
+            time.sleep(0.02)
+            status = client.read_status()
+        emulator.count_encoder(50)
+        while (status := client.read_status()).moving or status.positions[0] != 10 * (steps + 5):
+            assert time.monotonic() < deadline_s + EVENT_S, "the queued chunk did not start on its count"
+        assert status.start_count == target
+
+
+def test_motion_armed_behind_a_dwell_is_queued_in_a_chunk_the_plc_checks_before_the_dwell_ends(emulator, scenario):
+    """The lift off the stack behind the release: armed for a belt count with the dwell before it, its first chunk
+    is cut to what the link can queue behind the dwell, so the PLC takes it over on the dwell's last boundary
+    (not from rest once a long table is checked), and it starts on its count."""
+    driver = open_driver(emulator.url, scenario)
+    starts, start = [], driver.client.start
+
+    def recorded(bank, table, **options):
+        ack = start(bank, table, **options)
+        starts.append((table.n_segments, options.get("start_at_count"), ack))
+        return ack
+
+    driver.client.start = recorded
+    try:
+        q0 = home_q(scenario)
+        release = np.repeat(q0[None, :], 11, axis=0)  # 10 segments, the valve switched off as it starts
+        lift = quintic(q0, q0 + [-0.02, 0.6, -0.4, 0.8], 1.5)  # 150 segments: a bank's check takes 0.3 s
+        target = _wrapped(_count_now(driver) + 50)
+        _, counted = link.queue_phases(driver, [], [], [(release, False, 0.0, False), (lift, False, 0.0, None)],
+                                       next_start_at_count=target)
+        _serve_until(driver, lambda s: s.waiting, "the lift waiting for its count")
+        emulator.count_encoder(50)
+        status = _serve_until(driver, lambda s: driver.progress(counted).done, "end of the lift")
+    finally:
+        driver.close()
+    assert driver.timing is not None
+    cut = driver.timing.queued_segments(0.1)
+    (_, _, dwell), (first, at, queued), *rest = starts
+    assert first <= cut < 150 and at == target  # the lift's first chunk, armed for its count
+    assert queued.queued_seq == queued.ack_seq != dwell.ack_seq  # queued behind the dwell, not started from rest
+    assert sum(n for n, _, _ in rest) == 150 - first and all(a is None for _, a, _ in rest)
+    assert status.start_count == target and status.positions == tuple(driver.scale.counts(lift[-1]))
+
+
+def test_the_link_queues_behind_a_chunk_no_more_than_it_can_hand_over_in_that_chunks_time():
+    """`LinkTiming.queued_segments`: the longest chunk whose queue hand-over (two polls, the download and the START
+    at twice their cost, the PLC's check two pairs a scan) fits in the chunk ahead, at most a bank; uncut (a whole
+    bank) when not even a few segments fit, as over a serial line behind a short dwell: a stream of tiny chunks
+    would underrun."""
+    from hil.plc.driver import MIN_CHUNK_SEGMENTS, LinkTiming
+
+    tcp = LinkTiming(1.4e-6, 0.3e-3, 0.02, 0.02, 10, 10, 1e-3)
+    for ahead_s in (0.1, 0.28):
+        n = tcp.queued_segments(ahead_s)
+        assert tcp.queue_hand_over_s(n) <= ahead_s < tcp.queue_hand_over_s(n + 1)
+    assert tcp.queued_segments(0.1) == 28  # behind a release's 0.1 s over TCP loopback
+    assert tcp.hand_over_s(0.1) == tcp.queue_hand_over_s(28) < 0.1 < tcp.hand_over_s()
+    assert tcp.queued_segments(10.0) == BANK_SEGMENTS
+    slow_plc = LinkTiming(1.4e-6, 0.3e-3, 0.02, 0.02, 10, 10, 4e-3)  # a 4 ms scan checks a quarter as fast
+    assert slow_plc.queued_segments(0.28) < tcp.queued_segments(0.28) / 3
+    for ahead_s in (0.1, 0.2, 0.5, 1.0):  # every cut chunk can be followed by one at least as long: no underrun
+        n = tcp.queued_segments(ahead_s)
+        assert n == BANK_SEGMENTS or tcp.queued_segments(n * 0.01) >= n
+    assert tcp.queued_segments(0.05) == BANK_SEGMENTS  # 2 segments would fit: too short to be followed
+    rtu = LinkTiming(0.2e-3, 5e-3, 0.02, 0.02, 10, 10, 1e-3)  # 115200 baud: 0.2 ms a word, 5 ms a poll
+    assert rtu.queued_segments(0.1) == rtu.queued_segments(0.3) == BANK_SEGMENTS
+    assert rtu.hand_over_s(0.1) == 0.1 + rtu.hand_over_s()  # queued, a bank would take longer than at rest
+    assert tcp.queued_segments(0.1) >= MIN_CHUNK_SEGMENTS
+
+
+def test_the_link_measures_the_plcs_scan_time_from_its_heartbeat_counter(emulator, scenario):
+    """Both emulators scan once a millisecond of their clock (`scan_s`), as a DVP-SV2 with this program about does."""
+    driver = open_driver(emulator.url, scenario)
+    try:
+        timing = driver.timing
+    finally:
+        driver.close()
+    assert timing is not None
+    assert 0.7e-3 <= timing.scan_s <= 1.3e-3
 
 
 def test_a_chain_started_on_a_count_dates_every_chunk_behind_it_from_that_start_and_that_count(emulator, scenario):

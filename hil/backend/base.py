@@ -132,9 +132,10 @@ class Backend(Protocol):
         as it starts; a real-time backend may run such a dwell on from the phase before without waiting for
         the caller."""
 
-    def hand_over_s(self) -> float:
-        """The longest it takes to start the next motion from rest once the motion before it has ended (0 in
-        simulation): how far a start at a belt count must lie behind that end."""
+    def hand_over_s(self, behind_s: float = 0.0) -> float:
+        """The longest it takes to hand the next motion over for a start at a belt count (0 in simulation): from rest
+        once the motion before it has ended (`behind_s` 0), else queued behind a dwell of `behind_s`, counted from
+        the dwell's start. A start count must lie that far behind the end, or the start."""
 
     def wait(self, duration_s: float) -> None:
         """Let time pass with the arm holding still."""

@@ -250,9 +250,9 @@ class PlcBackend:
         return TrackingSample(time_s=report.status.read_at_s - self._t0_s, t_s=t_s, q_planned=planned,
                               q_measured=measured)
 
-    def hand_over_s(self) -> float:
-        """The link's time to start a chunk of motion once the PLC is at rest (`LinkTiming.hand_over_s`)."""
-        return self.timing.hand_over_s() if self.timing is not None else 2.0 * self.link.poll_s
+    def hand_over_s(self, behind_s: float = 0.0) -> float:
+        """The link's time to start a chunk of motion, at rest or behind a dwell (`LinkTiming.hand_over_s`)."""
+        return self.timing.hand_over_s(behind_s) if self.timing is not None else 2.0 * self.link.poll_s
 
     def set_vacuum(self, on: bool) -> None:
         """Switch the PLC's vacuum valve output (the twin's valve follows it when it reaches the command's time)."""

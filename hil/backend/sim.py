@@ -68,7 +68,7 @@ class SimBackend:
         robot = self._world.robot
         return JointState(q=robot.joint_positions(), qd=robot.joint_velocities(), time_s=self.time_s)
 
-    def hand_over_s(self) -> float:
+    def hand_over_s(self, behind_s: float = 0.0) -> float:
         """Nothing to hand over: simulated time stands still between phases."""
         return 0.0
 

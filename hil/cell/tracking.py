@@ -51,8 +51,8 @@ START_LEAD_S = 0.3
 # lift off the stack once the release before it has ended, come after the planning. A PC slower than this loses
 # the box, never the meeting's timing.
 HAND_OVER_S = 0.1
-# A lift off the stack handed over with the descent starts this much later than the release's planned end and
-# the link's hand-over (s): the chain's table ends up to a segment after its plan, and its start is a scan's count.
+# A lift off the stack handed over with the descent starts this much later than the release's planned end, or the
+# link's hand-over (s): the chain's table ends up to a segment after its plan, and its start is a scan's count.
 LIFT_MARGIN_S = 0.02
 # The phases during which the arm follows the box on the belt (the belt speed is watched).
 FOLLOW_PHASES = ("descend_pick", "grasp", "lift_pick")
@@ -257,9 +257,9 @@ class TrackingCellRun(CellRun):
     def _meet_from_the_descent(self) -> CellState | None:
         """On a real-time backend, with the next box seen before the arm is down: plan its meeting from a lift off
         the stack that starts where the release (run on from the descent by the PLC) ends, by the chain's plan
-        from its start count, and the link has handed the lift over; hand all three over at once. Nothing is
-        handed over when no box is seen, or the planning took too long for that lift (the box is planned again
-        with the arm down); a box the window cannot serve is written off."""
+        from its start count, once the link can have queued the lift behind the release (`Backend.hand_over_s`);
+        hand all three over at once. Nothing is handed over when no box is seen, or the planning took too long for
+        that lift (the box is planned again with the arm down); a box the window cannot serve is written off."""
         self._update_signals()
         self._watch_trigger()
         if not self._queue or self._chain_from is None or self._tracked is None:
@@ -270,14 +270,14 @@ class TrackingCellRun(CellRun):
         chain_s = lead_s + sum(p.duration_s for p in phases[:[p.name for p in phases].index(descend.name) + 1])
         lift = self._tracker.lift_off_stack(release.box, release.end, at_rest=False)
         belt = self._belt_now()
-        released = belt.after(chain_s + release.duration_s, count)
-        hand_over_s = self.backend.hand_over_s()
-        lift_count = belt.after(hand_over_s + LIFT_MARGIN_S, released)
+        down = belt.after(chain_s, count)  # the release's planned start: the lift can be handed over from then on
+        hand_over_s = self.backend.hand_over_s(release.duration_s)
+        lift_count = belt.after(max(release.duration_s, hand_over_s) + LIFT_MARGIN_S, down)
         plan = self._plan_meeting(sighting, release.box + 1, lift.end, belt.time_at(lift_count) + lift.duration_s,
                                   belt, from_rest=False)
         if plan is None:
             return None
-        if belt.left_s(lift_count, self.io.belt_count(), released) < hand_over_s:  # plan again with the arm down
+        if belt.left_s(lift_count, self.io.belt_count(), down) < hand_over_s:  # plan again with the arm down
             self._queue.appendleft(sighting)
             return None
         return self._hand_over(sighting, plan, lift, lift_count, (descend, release))

@@ -48,6 +48,7 @@ from hil.plc.registers import (
     AXIS_NAMES,
     BANK_SEGMENTS,
     BANKS,
+    CHECK_PAIRS_PER_SCAN,
     CHECK_S_PER_SEGMENT_AT_REST,
     MAX_SEGMENT_MS,
     MAX_WRITE_WORDS,
@@ -75,6 +76,10 @@ MAX_POLL_SHARE = 0.5
 MIN_POLLS_PER_WATCHDOG = 5
 # Requests timed per figure when the link is measured at open.
 PROBES = 3
+# The PLC's heartbeat counter (+1 a scan) is read this far apart at open to measure its scan time (s).
+SCAN_PROBE_S = 0.05
+# A chunk is not cut shorter than this many segments to fit the one ahead (`LinkTiming.queued_segments`).
+MIN_CHUNK_SEGMENTS = 4
 def _rows(table: SegmentTable, first: int, end: int) -> SegmentTable:
     """Segments `first`..`end` of a table, starting at the count the earlier ones reach."""
     start = table.start_counts + table.counts[:first].sum(axis=0)
@@ -97,13 +102,40 @@ class LinkTiming:
     poll_s: float
     requested_segment_ms: int
     segment_ms: int
+    scan_s: float  # the PLC's scan time, from its heartbeat counter
 
-    def hand_over_s(self) -> float:
-        """The longest the link takes to start a chunk of motion from rest once the motion before it has ended:
-        a poll period to see it end, the download of a full chunk and the START, at twice their measured cost
-        (a busy PC), and the PLC's check of that table in the START's scan."""
+    def hand_over_s(self, behind_s: float = 0.0) -> float:
+        """The longest the link takes to start a chunk of motion from rest once the motion before it has ended (a
+        poll period to see it end, the download of a full chunk and the START at twice their measured cost, a busy
+        PC's, and the PLC's check of that table in the START's scan); or, behind a dwell of `behind_s` counted from
+        its start, queued while it runs (the first chunk cut to `queued_segments`), else at rest after it."""
         words_s = BANK_SEGMENTS * SEGMENT_WORDS * self.write_s_per_word
-        return 2.0 * (self.poll_s + words_s + self.poll_s_cost) + BANK_SEGMENTS * CHECK_S_PER_SEGMENT_AT_REST
+        at_rest_s = 2.0 * (self.poll_s + words_s + self.poll_s_cost) + BANK_SEGMENTS * CHECK_S_PER_SEGMENT_AT_REST
+        if behind_s <= 0.0:
+            return at_rest_s
+        return min(self.queue_hand_over_s(self.queued_segments(behind_s)), behind_s + at_rest_s)
+
+    def queue_hand_over_s(self, segments: int) -> float:
+        """The longest the link takes to queue a chunk of `segments` behind a running chunk once a bank is free: a
+        poll period to see it free, the download and the START at twice their measured cost (a busy PC), and the
+        PLC's check of the table, `CHECK_PAIRS_PER_SCAN` (count, frequency) pairs a scan."""
+        check_s = (math.ceil(segments * len(AXIS_NAMES) / CHECK_PAIRS_PER_SCAN) + 1) * self.scan_s
+        return 2.0 * (self.poll_s + segments * SEGMENT_WORDS * self.write_s_per_word + self.poll_s_cost) + check_s
+
+    def queued_segments(self, ahead_s: float) -> int:
+        """The longest chunk (segments, at most a bank) the link can queue behind a chunk of `ahead_s` from that one's
+        start (`queue_hand_over_s`), so the PLC runs it on from that one's end. A whole bank when that is too short
+        for the chunk after it to be queued behind it in turn (a stream of ever shorter chunks would underrun), or
+        fewer than MIN_CHUNK_SEGMENTS: then the chunk starts from rest behind that one, as it would uncut."""
+        fixed_s = self.queue_hand_over_s(0) + self.scan_s  # the check's ceiling: at most one scan more
+        per_segment_s = self.queue_hand_over_s(1) - self.queue_hand_over_s(0)
+        segment_s = self.segment_ms / 1000.0
+        if per_segment_s >= segment_s:
+            return BANK_SEGMENTS  # the link hands a segment over slower than the PLC runs it
+        # n segments can be followed by a chunk at least as long when n x segment_s - fixed_s >= n x per_segment_s.
+        followed = max(MIN_CHUNK_SEGMENTS, math.ceil(fixed_s / (segment_s - per_segment_s)))
+        fits = math.floor((ahead_s - fixed_s) / per_segment_s)
+        return min(fits, BANK_SEGMENTS) if fits >= followed else BANK_SEGMENTS
 
     def to_json(self) -> dict:
         """For the run report: milliseconds and the chunk arithmetic."""
@@ -118,6 +150,7 @@ class LinkTiming:
             "poll_cost_ms": round(self.poll_s_cost * 1e3, 3),
             "chunk_download_s": round(download_s, 4),
             "chunk_motion_s": BANK_SEGMENTS * self.segment_ms / 1000.0,
+            "plc_scan_ms": round(self.scan_s * 1e3, 3),
         }
 
 
@@ -211,6 +244,7 @@ class _Chunk:
 
     table: SegmentTable
     pieces: list[tuple[_Phase, int, int]]  # (phase, its first segment in this chunk, its segment count)
+    limit: int = BANK_SEGMENTS  # the most segments it may hold (`_Banks.add`)
     staged_words: int = 0  # words already downloaded into `bank`
     bank: int | None = None
     seq: int | None = None
@@ -241,6 +275,11 @@ class _Chunk:
         """The belt count its first phase waits for, when it begins that phase (a start from rest)."""
         phase = self.pieces[0][0]
         return phase.start_at_count if phase.first_chunk is self else None
+
+    @property
+    def counting(self) -> bool:
+        """True while it is to start at a belt count and has not been seen started."""
+        return self.start_at_count is not None and self.started_s is None
 
     @property
     def valve(self) -> bool | None:
@@ -287,22 +326,30 @@ class _Banks:
         return (before is not None and before.continues and bool(self.pending) and self.pending[-1].seq is None
                 and self.pending[-1].pieces[-1][0] is before)
 
-    def add(self, phase: _Phase, table: SegmentTable, joins: bool) -> None:
-        """Queue the phase's table as chunks of at most a bank, the first joining the last chunk when `joins`."""
+    def add(self, phase: _Phase, table: SegmentTable, joins: bool, fits: Callable[[float], int] | None = None) -> None:
+        """Queue the phase's table as chunks of at most a bank, the first joining the last chunk when `joins`.
+
+        `fits(ahead_s)`: the most segments the link can queue behind a chunk of `ahead_s` in time for the PLC to run
+        them on from its end; each new chunk holds no more than that behind the chunk before it. So a short chunk
+        (a release's dwell) is followed by a short one, which the PLC checks before the dwell ends, then by longer
+        ones."""
         first = 0
         if joins:
             last = self.pending[-1]
-            room = min(BANK_SEGMENTS - last.table.n_segments, table.n_segments)
+            room = min(last.limit - last.table.n_segments, table.n_segments)
             if room:
                 last.append(phase, _rows(table, 0, room))
                 phase.first_chunk = phase.last_chunk = last
                 first = room
-        for start in range(first, table.n_segments, BANK_SEGMENTS):
-            piece = _rows(table, start, min(start + BANK_SEGMENTS, table.n_segments))
-            chunk = _Chunk(piece, [(phase, 0, piece.n_segments)])
+        ahead = self.pending[-1] if self.pending else (self.in_flight[-1] if self.in_flight else None)
+        while first < table.n_segments:
+            limit = BANK_SEGMENTS if fits is None or ahead is None else fits(ahead.table.duration_s)
+            piece = _rows(table, first, min(first + limit, table.n_segments))
+            chunk = _Chunk(piece, [(phase, 0, piece.n_segments)], limit=limit)
             self.pending.append(chunk)
             phase.first_chunk = phase.first_chunk or chunk
             phase.last_chunk = chunk
+            ahead, first = chunk, first + piece.n_segments
 
     def feed(self, client: PlcClient, on_dated: Callable[[_Chunk], None]) -> None:
         """Download chunks in order into free banks (ahead of time, unarmed ones too) and start the armed ones."""
@@ -310,8 +357,8 @@ class _Banks:
             chunk = self.pending[0]
             if not self._download(client, chunk):
                 return
-            if not chunk.armed or (chunk.start_at_count is not None and self.in_flight):
-                return  # a start at a belt count is a start from rest: after the motion before it
+            if not chunk.armed or (chunk.start_at_count is not None and any(c.counting for c in self.in_flight)):
+                return  # one START at a belt count at a time: the PLC has one target word
             self._start(client, chunk)
             on_dated(chunk)
 
@@ -344,18 +391,18 @@ class _Banks:
         self.in_flight.append(chunk)
         if ack.running_seq == ack.ack_seq and ack.waiting:
             chunk.waiting_seen_s = ack.read_at_s - ack.read_uncertainty_s  # started when its count comes
-        elif ack.running_seq == ack.ack_seq and queued_behind:
-            # Sent to queue, but the chunk ahead ended while the PLC checked this one's table: it started from rest
-            # as the check ended, after the command and the end of the chunk ahead, by the time of the answer.
-            not_before_s = max(client.command_at_s or -math.inf, self._end_s(self.last_started))
-            chunk.started_s, chunk.start_uncertainty_s = _start_seen(ack, chunk.table.segment_ms / 1000.0, not_before_s)
         elif ack.running_seq == ack.ack_seq:
-            # Started on the scan that took the command (for one to start on a count: the count had passed, and
-            # the PLC latched the count of that scan).
-            chunk.started_s, chunk.start_uncertainty_s = client.command_at_s, client.command_uncertainty_s
-            if chunk.start_at_count is not None:
+            if queued_behind:
+                # Sent to queue, but the chunk ahead ended while the PLC checked this one's table: it started from
+                # rest as the check ended, after the command and the end of the chunk ahead, by the answer.
+                not_before_s = max(client.command_at_s or -math.inf, self._end_s(self.last_started))
+                chunk.started_s, chunk.start_uncertainty_s = _start_seen(ack, chunk.table.segment_ms / 1000.0,
+                                                                         not_before_s)
+            else:  # started on the scan that took the command
+                chunk.started_s, chunk.start_uncertainty_s = client.command_at_s, client.command_uncertainty_s
+            if chunk.start_at_count is not None:  # its count had passed: the PLC latched the count of that scan
                 chunk.counted_from = (ack.start_count, 0.0)
-        elif queued_behind:
+        elif queued_behind and chunk.start_at_count is None:
             # Queued: the PLC starts it on the boundary where the chunk ahead of it ends.
             chunk.behind = self.last_started
             chunk.date_from_behind()
@@ -441,7 +488,17 @@ def measure_link(client: PlcClient, *, poll_s: float, heartbeat_timeout_ms: int,
     word_s, poll_s_cost = statistics.median(writes), statistics.median(polls)
     chosen_poll_s = poll_s_for(poll_s_cost, poll_s, heartbeat_timeout_ms)
     chosen = segment_ms_for(word_s, poll_s_cost, chosen_poll_s, segment_ms)
-    return LinkTiming(word_s, poll_s_cost, poll_s, chosen_poll_s, segment_ms, chosen), status
+    scan_s, status = _scan_time(client, status)
+    return LinkTiming(word_s, poll_s_cost, poll_s, chosen_poll_s, segment_ms, chosen, scan_s), status
+
+
+def _scan_time(client: PlcClient, first: PlcStatus) -> tuple[float, PlcStatus]:
+    """The PLC's scan time from its heartbeat counter (+1 a scan) over `SCAN_PROBE_S`, and the last status."""
+    time.sleep(SCAN_PROBE_S)
+    client.heartbeat()
+    last = client.read_status()
+    scans = (last.plc_heartbeat - first.plc_heartbeat) % 0x10000
+    return (last.read_at_s - first.read_at_s) / max(scans, 1), last
 
 
 class PlcAxisDriver:
@@ -574,7 +631,7 @@ class PlcAxisDriver:
         self._phases.append(phase)
         self._progress[phase.ticket] = PhaseProgress(None, False)
         self._commanded = table.end_counts
-        self._banks.add(phase, table, joins)
+        self._banks.add(phase, table, joins, None if self.timing is None else self.timing.queued_segments)
         return phase.ticket
 
     def arm(self, ticket: int, *, start_at_count: int | None = None,

@@ -50,6 +50,7 @@ from hil.plc.registers import (
     BANK_SEGMENTS,
     BANKS,
     BELT_ENCODER,
+    CHECK_PAIRS_PER_SCAN,
     COMMAND_FIRST,
     FIELDS,
     IO_BY_NAME,
@@ -82,8 +83,6 @@ INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
 # The program times the watchdog with a 1 ms timer that counts to 32767; a longer time is that long.
 TIMER_MAX_MS = 32767
 TIE_S = 1e-9  # events this close together happen in one scan, in the program's order
-# While a chunk runs, the program checks a queued START's table this many (count, frequency) pairs per scan.
-CHECK_PAIRS_PER_SCAN = 2
 _VALVE_FLAGS = START_VALVE_OFF | START_VALVE_ON
 
 
@@ -152,6 +151,16 @@ class _MailboxWords:
             self.d[first : first + count * SEGMENT_WORDS], start_counts=np.zeros(AXES), segment_ms=segment_ms
         )
 
+    def check_scans(self, axes: SegmentEngine, pairs_per_scan: int | None) -> int:
+        """Scans after this one the program takes to check a START's table: none at rest (one long
+        scan), else `pairs_per_scan` pairs per scan up to the first bad one (None: no time at all)."""
+        if axes.run is None or pairs_per_scan is None or self.start_refusal(axes) is not None:
+            return 0
+        table = self.start_table()
+        bad = np.flatnonzero(bad_pairs(table.counts, table.frequencies_hz, self.get("segment_ms")))
+        pairs = int(bad[0]) + 1 if len(bad) else table.counts.size
+        return -(-pairs // pairs_per_scan) - 1
+
     def start_refusal(self, axes: SegmentEngine) -> CommandResult | None:
         """The answer to a START from its words and the axes' state alone, or None when its table decides."""
         get = self.get
@@ -160,8 +169,8 @@ class _MailboxWords:
                 or flags & _VALVE_FLAGS == _VALVE_FLAGS or not 1 <= segment_ms <= MAX_SEGMENT_MS):
             return CommandResult.BAD_ARGUMENT
         refusal = axes.not_ready(bank, segment_ms)
-        if refusal is None and axes.run is not None and flags & START_AT_COUNT:
-            return CommandResult.BAD_ARGUMENT  # only a START at rest can wait for a belt count
+        if refusal is None and axes.waiting and flags & START_AT_COUNT:
+            return CommandResult.BAD_ARGUMENT  # one target: none queues behind a chunk waiting for its count
         return refusal
 
 
@@ -307,13 +316,22 @@ class MailboxMachine:
             elif self._axes.run is not None and self._axes.waiting:
                 self._begin(self._axes.run, t_s)
             else:
-                ending = self._axes.run
-                self._axes.finish_segment(t_s)
-                if self._axes.run is not None and self._axes.run is not ending and not self._axes.ramping:
-                    self._switch_valve(self._axes.run.valve, t_s)  # the queued chunk took over
+                self._finish_segment(t_s)
         self.now_s = max(self.now_s, now_s)
         self._trigger.tested(now_s, input_due=before_rank is not None)
         self._mirror()
+
+    def _finish_segment(self, t_s: float) -> None:
+        """A segment boundary; a queued chunk taking over on it starts (its valve switched), or waits for its count."""
+        ending = self._axes.run
+        self._axes.finish_segment(t_s)
+        taken = self._axes.run
+        if taken is None or taken is ending or self._axes.ramping:
+            return
+        if taken.start_count is not None:
+            self._trigger.arm(taken.start_count, self.belt_count(), t_s)  # tested from the next scan on
+        else:
+            self._switch_valve(taken.valve, t_s)
 
     def _begin(self, chunk: Chunk, now_s: float) -> None:
         self._axes.begin(chunk, now_s)
@@ -340,7 +358,7 @@ class MailboxMachine:
         code = self._words.get("cmd_code")
         # The command words are used up: writing only cmd_seq again runs nothing (UNKNOWN_COMMAND).
         self._words.set("cmd_code", 0)
-        if code == Command.START and (scans := self._start_check_scans()) > 0:
+        if code == Command.START and (scans := self._words.check_scans(self._axes, self.check_pairs_per_scan)) > 0:
             self._pending = (now_s + scans * self.scan_s, seq)
             self._start_words = self.d[COMMAND_FIRST : FIELDS["cmd_seq"].d].copy()
             return
@@ -375,17 +393,6 @@ class MailboxMachine:
         elif newer_seq(self._words.get("cmd_seq"), self._last_cmd_seq):
             self._command(t_s)
 
-    def _start_check_scans(self) -> int:
-        """Scans after this one the program takes to check a START's table: none at rest (one long
-        scan), else CHECK_PAIRS_PER_SCAN pairs per scan up to the first bad one."""
-        if (self._axes.run is None or self.check_pairs_per_scan is None
-                or self._words.start_refusal(self._axes) is not None):
-            return 0
-        table = self._words.start_table()
-        bad = np.flatnonzero(bad_pairs(table.counts, table.frequencies_hz, self._words.get("segment_ms")))
-        pairs = int(bad[0]) + 1 if len(bad) else table.counts.size
-        return -(-pairs // self.check_pairs_per_scan) - 1
-
     def _start(self, now_s: float) -> CommandResult:
         # The checks run in the program's order, so both give the same answer to a bad START.
         refusal = self._words.start_refusal(self._axes)
@@ -402,14 +409,15 @@ class MailboxMachine:
                         "signed 32-bit range", self._last_cmd_seq, AXIS_NAMES[reach[0]], reach[1])
             return CommandResult.BAD_ARGUMENT
         valve = {START_VALVE_ON: True, START_VALVE_OFF: False}.get(flags & _VALVE_FLAGS)
+        target = self._words.get("cmd_start_count")
         chunk = Chunk(self._last_cmd_seq, bank, table.counts, table.frequencies_hz, segment_ms / 1000.0,
-                      self._words.get_axes("cmd_position"), bool(flags & START_CONTINUES), valve)
+                      self._words.get_axes("cmd_position"), bool(flags & START_CONTINUES), valve,
+                      target if flags & START_AT_COUNT else None)
         if self._axes.run is not None:
             self._axes.queue = chunk
             return CommandResult.ACCEPTED
         if np.any(chunk.expected_start != self._axes.position):
             return CommandResult.POSITION_MISMATCH
-        target = self._words.get("cmd_start_count")
         if flags & START_AT_COUNT and not self._trigger.arm(target, self.belt_count(), now_s):
             self._axes.wait(chunk)
         else:

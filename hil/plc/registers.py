@@ -19,7 +19,7 @@ from typing import Literal, cast
 
 import numpy as np
 
-MAILBOX_VERSION = 2
+MAILBOX_VERSION = 3
 AXES = 4
 AXIS_NAMES = ("z", "j1", "j2", "j3")
 MAX_PULSE_HZ = 200_000
@@ -216,8 +216,9 @@ class IoBit(enum.IntFlag):
 
 
 START_CONTINUES = 1  # `cmd_flags` bit: more chunks follow this one without a stop
-# `cmd_flags` bit: start (at rest only) on the first scan where the belt encoder's counter C251 has reached
-# `cmd_start_count`: (C251 - cmd_start_count) >= 0 as a signed 32-bit difference, right across the wrap.
+# `cmd_flags` bit: start on the first scan where the belt encoder's counter C251 has reached `cmd_start_count`:
+# (C251 - cmd_start_count) >= 0 as a signed 32-bit difference, right across the wrap. From rest at once; queued
+# behind a running chunk, from the boundary where that one ends (the axes stand still until the count).
 START_AT_COUNT = 2
 # `cmd_flags` bits: switch the vacuum valve Y10 off / on on the scan the chunk starts (a queued chunk: on the
 # boundary it takes over at), so a grasp or a release chained behind a motion needs no command at the boundary.
@@ -228,6 +229,9 @@ START_FLAGS = START_CONTINUES | START_AT_COUNT | START_VALVE_OFF | START_VALVE_O
 # A START at rest has its whole table checked in one long scan: this long per segment on a DVP-SV2 (s), from the
 # soft PLC's instruction times (tools/softplc_scan_time.py: 80 ms for 180 segments).
 CHECK_S_PER_SEGMENT_AT_REST = 0.45e-3
+# While a chunk runs, the program checks a queued START's table this many (count, frequency) pairs per scan
+# (P16), so that no scan delays a segment boundary; the START is answered, and queued, when the check ends.
+CHECK_PAIRS_PER_SCAN = 2
 
 
 @dataclass(frozen=True)

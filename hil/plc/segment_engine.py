@@ -33,6 +33,7 @@ class Chunk:
     expected_start: np.ndarray
     continues: bool
     valve: bool | None = None  # the valve output as the chunk starts (None: left as it is)
+    start_count: int | None = None  # the belt count a START_AT_COUNT chunk waits for
 
     @property
     def n_segments(self) -> int:
@@ -142,8 +143,9 @@ class SegmentEngine:
             self.queue = None
             self.latch(Fault.POSITION_MISMATCH)
             self._begin_ramp(last)
-        else:
+        else:  # the queued chunk takes over; one at a belt count waits for it from this boundary on
             self.run, self.queue, self.segment = self.queue, None, 0
+            self.waiting = self.run.start_count is not None
 
     def stop(self) -> None:
         """Stop a running table with a ramp at its next segment boundary, dropping the queued one; a chunk

@@ -1,7 +1,7 @@
 ; scara_mailbox.il - the PC/PLC mailbox for the SCARA cell on a Delta DVP28SV11T2 (DVP-SV2).
 ; Instruction list for WPLSoft / ISPSoft. Lines starting with ';' are comments for the reader.
 ; Every device used here is listed in hil/plc/registers.py (tests/test_plc_program.py checks it).
-; Mailbox version 2. Axes z, j1, j2, j3 on CH0-CH3 (Y0/Y1, Y2/Y3, Y4/Y5, Y6/Y7).
+; Mailbox version 3. Axes z, j1, j2, j3 on CH0-CH3 (Y0/Y1, Y2/Y3, Y4/Y5, Y6/Y7).
 ;
 ; Status words (PLC writes): D100 version, D101 PLC heartbeat, D102 fault, D103 ack_seq,
 ; D104 done_seq, D105 cmd_result, D106 running_seq, D107 segment_index, D108 io, D109 queued_seq,
@@ -25,7 +25,7 @@ ZRST D98 D99
 ZRST D300 D383
 ZRST M200 M233
 RST Y10
-MOV K2 D100
+MOV K3 D100
 ; COM2 (RS-485): Modbus RTU, 115200 baud, 8 data bits, even parity, 1 stop bit, station 1
 MOV HC7 D1120
 SET M1120
@@ -259,7 +259,8 @@ AND M203
 MOV K4 D319
 CJ P19
 ; the bank's first D register: 4100 + 3000 x bank; a queued chunk needs the other bank and the same segment
-; time, and cannot wait for a belt count (only a START at rest can)
+; time; a START at a belt count may queue behind a running chunk, not behind one waiting for its own count
+; (there is one target word, D380)
 LD M1000
 MUL D134 K3000 D320
 ADD D320 K4100 D332
@@ -269,7 +270,7 @@ AND= D332 D303
 LD M200
 AND<> D132 D312
 ORB
-LD M200
+LD M208
 AND>= D349 K2
 ORB
 CJ P19
@@ -292,7 +293,7 @@ DMOV D139 D362
 DMOV D141 D364
 DMOV D143 D366
 SET M207
-; the start count of a START at rest flagged "at belt count" (a waiting chunk keeps its own)
+; the start count of a START flagged "at belt count" (no chunk waits for its own while one is checked)
 LD>= D349 K2
 DMOV D98 D380
 LD M200
@@ -581,10 +582,16 @@ MOV D358 D359
 MOV D109 D106
 MOV K0 D109
 MOV K0 D107
+; a chunk flagged "at belt count" waits for its count from this boundary on (P34 starts it)
+LD>= D309 K2
+SUB D309 K2 D305
+SET M208
+; else it starts on the boundary just passed: its clock too (a late scan never shifts the schedule)
+LD< D309 K2
 CALL P35
-; the queued chunk's clock starts at the boundary just passed (a late scan never shifts the schedule)
 SUB T246 D310 T246
 SET M205
+LD M1000
 CJ P29
 P32
 LD= D102 K0
