@@ -223,6 +223,17 @@ class PatternConfig(Section):
     layers: int = Field(3, ge=1, le=20)
     pitch_x_mm: PositiveFloat = Field(51.0, le=1000.0)
     pitch_y_mm: PositiveFloat = Field(61.0, le=1000.0)
+    order: Annotated[tuple[int, ...], Lax] | None = Field(
+        None, description="placing order in every layer: the cells 1..rows x cols, numbered row by row "
+        "(omitted: row by row)")
+
+    @field_validator("order")
+    @classmethod
+    def _each_cell_once(cls, order, info):
+        per_layer = info.data.get("rows", 0) * info.data.get("cols", 0)
+        if order is not None and sorted(order) != list(range(1, per_layer + 1)):
+            raise ValueError(f"must name each of the cells 1..{per_layer} once (rows x cols), got {list(order)}")
+        return order
 
     @model_validator(mode="after")
     def _bounded_cells(self):

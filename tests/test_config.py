@@ -60,6 +60,8 @@ MALFORMED = {
     "missing_extends": ('extends = "nope.toml"\n' + _head(), "nope.toml: file not found"),
     "curve_not_ascending": (_head() + "[motors]\npullout_curve = [[100.0, 1.0], [50.0, 0.5]]\n",
                             "motors.pullout_curve"),
+    "order_not_a_permutation": (_head() + "[pallet.pattern]\norder = [1, 2, 3, 4, 5, 6, 7, 8, 8]\n",
+                                "pallet.pattern.order: must name each of the cells 1..9 once"),
     "hardware_in_file": (_head() + "[backend]\nallow_hardware = true\n",
                          "backend.allow_hardware: not a scenario setting; pass --allow-hardware on the command line"),
     "hardware_after_another_error": (_head() + "[camera]\nfov_deg = 500\n[backend]\nallow_hardware = true\n",
@@ -95,3 +97,16 @@ def test_unknown_flag_exits_2_with_usage(hil):
     result = hil("validate", "default", "--frobnicate")
     assert result.code == 2
     assert "unrecognized arguments: --frobnicate" in result.err
+
+
+def test_the_placing_order_puts_the_named_cells_first_in_every_layer():
+    from hil.planning.pallet import pallet_cells
+
+    scenario = load_scenario("default")
+    rows = pallet_cells(scenario)
+    ordered = pallet_cells(scenario.with_updates({"pallet.pattern.order": [9, 4, 7, 8, 3, 6, 5, 2, 1]}))
+    by_place = {(c.layer, c.row, c.col): c.centre_m for c in rows}
+    assert [(c.row, c.col) for c in ordered[:3]] == [(3, 3), (2, 1), (3, 1)]  # cell n: row (n-1)//3+1, col (n-1)%3+1
+    assert [c.layer for c in ordered] == [c.layer for c in rows]  # layer by layer, as before
+    assert all(c.centre_m == by_place[(c.layer, c.row, c.col)] for c in ordered)  # the same cells, reordered
+    assert [c.index for c in ordered] == list(range(1, 28))

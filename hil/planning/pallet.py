@@ -32,21 +32,21 @@ def pallet_cells(scenario: Scenario, *, dx_m: float = 0.0, dy_m: float = 0.0) ->
     centre = np.array([mm_to_m(pallet.centre_x_mm) + dx_m, mm_to_m(pallet.centre_y_mm) + dy_m])
     pitch = np.array([mm_to_m(pattern.pitch_x_mm), mm_to_m(pattern.pitch_y_mm)])
     cells: list[Cell] = []
+    order = pattern.order or range(1, pattern.rows * pattern.cols + 1)
     for layer in range(pattern.layers):
-        for row in range(pattern.rows):
-            for col in range(pattern.cols):
-                local = (np.array([col, row]) - (np.array([pattern.cols, pattern.rows]) - 1) / 2.0) * pitch
-                x, y = centre + rotation @ local
-                z = mm_to_m(pallet.top_z_mm) + (layer + 0.5) * height_m
-                cells.append(
-                    Cell(
-                        index=len(cells) + 1,
-                        layer=layer + 1,
-                        row=row + 1,
-                        col=col + 1,
-                        centre_m=(float(x), float(y), float(z)),
-                        top_z_m=float(z + height_m / 2.0),
-                        box_yaw_rad=float(yaw + deg_to_rad(pallet.box_yaw_deg)),
-                    )
+        for row, col in (divmod(number - 1, pattern.cols) for number in order):
+            local = (np.array([col, row]) - (np.array([pattern.cols, pattern.rows]) - 1) / 2.0) * pitch
+            x, y = centre + rotation @ local
+            z = mm_to_m(pallet.top_z_mm) + (layer + 0.5) * height_m
+            cells.append(
+                Cell(
+                    index=len(cells) + 1,
+                    layer=layer + 1,
+                    row=row + 1,
+                    col=col + 1,
+                    centre_m=(float(x), float(y), float(z)),
+                    top_z_m=float(z + height_m / 2.0),
+                    box_yaw_rad=float(yaw + deg_to_rad(pallet.box_yaw_deg)),
                 )
+            )
     return cells[: scenario.boxes.count]
