@@ -2,6 +2,7 @@
 meeting starts on the PLC's own encoder count."""
 
 from hil.cell.tracking import TrackingCellRun
+from hil.config import load_scenario
 from hil.planning.tracking import TrackingPlanner
 from hil.stress import cpu_burners, spin
 
@@ -40,24 +41,25 @@ MEETING_STALL_S = 0.5
 
 
 def _stall_the_first_plan_from_the_stack(monkeypatch, stall_s: float) -> list:
-    """Stall the first meeting planned from the lift off the stack for the PLC by `stall_s`; the calls made (its
-    planner stops after each place; the dry run in simulation before it does not)."""
+    """Stall the first meeting planned from the lift off the stack for the PLC by `stall_s`; the pallet slots of the
+    calls made (its planner stops after each place; the dry run in simulation before it does not)."""
     plan_tracked, calls = TrackingPlanner.plan_tracked, []
 
-    def stalled_from_the_stack(self, *args, from_rest: bool, **kwargs):
+    def stalled_from_the_stack(self, slot, *args, from_rest: bool, **kwargs):
         if not from_rest and self.rest_after_place:
-            calls.append(None)
+            calls.append(slot)
             if len(calls) == 1:
                 spin(stall_s)
-        return plan_tracked(self, *args, from_rest=from_rest, **kwargs)
+        return plan_tracked(self, slot, *args, from_rest=from_rest, **kwargs)
 
     monkeypatch.setattr(TrackingPlanner, "plan_tracked", stalled_from_the_stack)
     return calls
 
 
 def _with_the_arm_down(monkeypatch):
-    """Have the cell plan each meeting from the stack only once the arm is down (`_lift_into_meeting`)."""
-    monkeypatch.setattr(TrackingCellRun, "_meet_from_the_descent", lambda self: None)
+    """Have the cell plan each meeting from the stack only once the arm is down (`_lift_into_meeting`), not while the
+    box before is carried."""
+    monkeypatch.setattr(TrackingCellRun, "_plan_from_the_stack", lambda self: None)
 
 
 def test_a_meeting_planned_too_late_for_its_start_count_is_written_off_and_the_run_goes_on(hil, monkeypatch):
@@ -104,21 +106,35 @@ def _stopped_as_it_leaves_the_stack(result) -> None:
     assert result.data["boxes_placed"] == 1 and result.data["stack_valid"]
 
 
-# Longer than a meeting planned before the descent may take: the release (0.1 s) and the lift's margin.
-EARLY_STALL_S = 0.15
+# Longer than a meeting planned while the box before is carried may take: it is planned as the box is seen, about
+# half a second before the arm comes down on the stack, and must be handed over by the release's start and 20 ms.
+EARLY_STALL_S = 0.8
+
+
+def test_a_meeting_planned_while_the_box_before_is_carried_leaves_its_planning_out_of_the_hand_over(hil, monkeypatch):
+    """Box 2 is seen while box 1 is carried, and its meeting is planned then, in the sample hook: planning that takes
+    0.15 s (ten times what it takes here) is still done long before box 1 comes down, so the lift off the stack
+    is queued behind the release as usual. Planned as the arm came down, 21 ms were left for it."""
+    calls = _stall_the_first_plan_from_the_stack(monkeypatch, 0.15)
+    result = hil("run", "tracking", "--boxes", BOXES, "--backend", "plc", "--no-record", json=True)
+    assert result.code == 0, result.data["faults"]
+    _picked_moving(result.data)
+    assert calls[0] == 2 and calls.count(2) == 1  # box 2 planned once, from the lift off the stack
 
 
 def test_a_meeting_planned_too_slowly_before_the_descent_is_planned_again_with_the_arm_down(hil, monkeypatch):
-    """Box 2's meeting, planned before box 1 comes down on the stack, takes so long that the lift off the stack
-    could no longer be handed over behind the release: the cell hands nothing over and plans the box again once
+    """Box 2's meeting, planned while box 1 is carried, takes so long that the lift off the stack could no longer be
+    handed over behind the release: the cell hands nothing over and plans the box again once
     the arm is down (a lift handed over late would have been stopped on the PLC, and the run with it). Whether
-    box 2 still fits the window then depends on how busy the PC is; box 3 is picked either way."""
+    box 2 still fits the window then depends on how busy the PC is, and box 3, fed on the belt's pitch whatever
+    the arm does, comes that much later into the arm's cycle: each may be written off, nothing else goes wrong."""
     calls = _stall_the_first_plan_from_the_stack(monkeypatch, EARLY_STALL_S)
     result = hil("run", "tracking", "--boxes", BOXES, "--backend", "plc", "--no-record", json=True)
     faults = result.data["faults"]
-    assert [(f["box"], f["kind"], f["recovery"]) for f in faults] in ([], [(2, "box_missed", "skip")]), faults
+    assert all((f["box"], f["kind"], f["recovery"]) in ((2, "box_missed", "skip"), (3, "box_missed", "skip"))
+               for f in faults), faults
     assert result.data["boxes_placed"] == 3 - len(faults) and result.data["stack_valid"]
-    assert len(calls) >= 2  # box 2 twice: before the descent, then with the arm down
+    assert calls[:2] == [2, 2]  # box 2 twice: while box 1 is carried, then with the arm down
     assert result.data["pick_error_mm"]["max"] <= PICK_ERROR_MM
 
 
@@ -139,14 +155,22 @@ def test_a_meeting_handed_over_late_from_before_the_descent_is_stopped_before_it
                                         json=True))
 
 
-def test_a_trigger_edge_the_sample_hook_missed_is_imaged_at_the_edge_and_met_from_the_stack(hil, monkeypatch):
+def test_a_trigger_edge_the_sample_hook_missed_is_imaged_at_the_edge_and_met_from_the_stack(hil, monkeypatch,
+                                                                                             tmp_path):
     """The PC takes a phase's readings in batches and replays each batch on the twin after its sample hook has
     run, so a trigger edge late in a phase is on the twin before the cell has looked at it. Here the cell's
     sample hook looks at nothing of the trigger while box 1 is carried down to the stack. The twin took box 2's
     frame at the edge, and the cell looks once more when the arm is down, so box 2 is imaged where the beam put
     it and met from the lift off the stack. Without the frame at the edge, box 2 was imaged 35 mm on, outside
     the frame's gate (`vision_no_box`); without the look at the place, it was met only after a lift to rest,
-    too late for the window (`box_missed`, its lift off the belt ending at 399 mm)."""
+    too late for the window (`box_missed`, its lift off the belt ending at 399 mm). The trigger, the camera and the
+    feeder stand 50 mm downstream of the bundled ones, so box 2 breaks the beam late in box 1's transfer and is
+    still in it when the arm is down (the bundled trigger sees it early in the transfer: blind that long, the
+    cell would miss the box's whole passage through the beam)."""
+    late_edge = tmp_path / "late_edge.toml"
+    late_edge.write_text(f'extends = "{load_scenario("tracking").source}"\nname = "tracking-late-edge"\n'
+                         "[conveyor.tracking]\ntrigger_x_mm = 660.0\n[conveyor.feeder]\nspawn_distance_mm = 300.0\n"
+                         "[camera]\nposition_mm = [725.0, 200.0, 450.0]\n", encoding="utf-8")
     on_sample, watch_trigger, blind = TrackingCellRun._on_sample, TrackingCellRun._watch_trigger, [False]
 
     def sample_hook(self, sample):
@@ -163,6 +187,6 @@ def test_a_trigger_edge_the_sample_hook_missed_is_imaged_at_the_edge_and_met_fro
 
     monkeypatch.setattr(TrackingCellRun, "_on_sample", sample_hook)
     monkeypatch.setattr(TrackingCellRun, "_watch_trigger", watched_unless_blind)
-    result = hil("run", "tracking", "--boxes", BOXES, "--backend", "plc", "--no-record", json=True)
+    result = hil("run", str(late_edge), "--boxes", BOXES, "--backend", "plc", "--no-record", json=True)
     assert result.code == 0, result.data["faults"]
     _picked_moving(result.data)

@@ -61,14 +61,15 @@ def test_end_stop_reports_keep_their_shape():
     assert not {"pick", "belt_speed_at_pick_mm_s", "pick_error_mm"} & set(report.to_json())
 
 
-@pytest.mark.parametrize(("speed_mm_s", "spawn_distance_mm"), [(100.0, 380.0), (200.0, 480.0)])
-def test_other_belt_speeds_stack_every_box(hil, speed_mm_s, spawn_distance_mm, tmp_path):
-    """At 200 mm/s the feeder puts boxes on farther upstream, so each reaches the window as the arm does (at 300
-    mm/s `hil validate` says the window cannot serve the belt: tests/test_validate_tracking.py)."""
+@pytest.mark.parametrize(("speed_mm_s", "spawn_distance_mm", "interval_s"), [(100.0, 380.0, 1.57), (200.0, 480.0, 1.7)])
+def test_other_belt_speeds_stack_every_box(hil, speed_mm_s, spawn_distance_mm, interval_s, tmp_path):
+    """At 200 mm/s the feeder puts boxes on farther upstream, so each reaches the window as the arm does, and
+    1.7 s apart: a box crosses the window in 0.7 s, too little slack for the arm's slow slots at the 1.57 s
+    pitch (at 300 mm/s `hil validate` says the window cannot serve the belt: tests/test_validate_tracking.py)."""
     scenario = tmp_path / "speed.toml"
     scenario.write_text(f'extends = "{load_scenario("tracking").source}"\nname = "tracking-{speed_mm_s:.0f}"\n'
                         f"[conveyor]\nspeed_mm_s = {speed_mm_s}\n[conveyor.feeder]\n"
-                        f"spawn_distance_mm = {spawn_distance_mm}\n", encoding="utf-8")
+                        f"spawn_distance_mm = {spawn_distance_mm}\ninterval_s = {interval_s}\n", encoding="utf-8")
     result = hil("run", str(scenario), "--no-record", json=True)
     assert result.code == 0, result.data["faults"]
     assert result.data["boxes_placed"] == 27 and result.data["pick_error_mm"]["max"] <= 2.0

@@ -150,9 +150,11 @@ def test_margin_no_pick_configuration_keeps_over_the_window_fails_with_the_reaso
 
 
 def test_a_cell_no_grasp_places_is_blamed_on_the_pallet_not_the_window(hil, tmp_path):
-    # With the place tool yaw fixed at 90 deg, cell 3 (551, -201) mm is out of reach whatever the pick.
+    # With the place tool yaw fixed at 90 deg, the cells at x = 621 mm (the first placed among them, at (621, 51))
+    # are out of reach whatever the pick.
     result = hil("validate", str(_tracking_file(tmp_path, "[pallet]\ntool_yaw_deg = 90.0\n")), json=True)
     assert result.code == 1
-    assert 3 in [c["index"] for c in result.data["cells"] if c["violations"]]
-    assert result.data["tracking"]["violations"][0].startswith("pallet: no grasp places cell 3 with the 5.0 deg")
+    unreachable = [(c["index"], c["x_mm"]) for c in result.data["cells"] if c["violations"]]
+    assert (1, 621.0) in unreachable and {x for _, x in unreachable} == {621.0}
+    assert result.data["tracking"]["violations"][0].startswith("pallet: no grasp places cell 1 with the 5.0 deg")
     assert result.data["tracking"]["suggestion"] == "make the pallet cells feasible first (the cell check above)"

@@ -56,6 +56,9 @@ HAND_OVER_S = 0.1
 LIFT_MARGIN_S = 0.02
 # The phases during which the arm follows the box on the belt (the belt speed is watched).
 FOLLOW_PHASES = ("descend_pick", "grasp", "lift_pick")
+# A meeting planned from the lift off the stack: the sighting, its plan, the lift, the lift's belt count and the
+# belt count the release before it starts on.
+_EarlyMeeting = tuple["TrackedSighting", TrackedPlan, PhaseProfile, int, int]
 
 
 @dataclass(frozen=True)
@@ -171,6 +174,7 @@ class TrackingCellRun(CellRun):
         self._tracked: TrackedPlan | None = None  # the box being picked
         # The next meeting, planned with the lift off the stack, and the chain's start: the lift's count and length.
         self._met: tuple[TrackedSighting, TrackedPlan, tuple[int, float]] | None = None
+        self._early: _EarlyMeeting | None = None  # the next meeting, planned while this box is carried
         self._chain_from: tuple[int, float] | None = None  # the running chain's start: a count, and s to the plan
         self._planned_speed_m_s = 0.0  # the belt speed its plan assumes
         self._where = "home"  # "home", "ready" (at rest above the window's start) or "stack" (just off it)
@@ -255,16 +259,33 @@ class TrackingCellRun(CellRun):
         return CellState.RETURNING
 
     def _meet_from_the_descent(self) -> CellState | None:
-        """On a real-time backend, with the next box seen before the arm is down: plan its meeting from a lift off
-        the stack that starts where the release (run on from the descent by the PLC) ends, by the chain's plan
-        from its start count, once the link can have queued the lift behind the release (`Backend.hand_over_s`);
-        hand all three over at once. Nothing is handed over when no box is seen, or the planning took too long for
-        that lift (the box is planned again with the arm down); a box the window cannot serve is written off."""
+        """On a real-time backend, with the next box seen before the arm is down: hand over the descent, the release
+        (run on from it by the PLC) and the lift off the stack into that box's meeting, planned while the box was
+        carried (`_plan_from_the_stack`) or now. Nothing is handed over when no box is seen, or too little of the
+        lift's lead is left to queue it behind the release (the box is planned again with the arm down)."""
         self._update_signals()
         self._watch_trigger()
+        early, self._early = self._early, None
+        early = early or self._plan_from_the_stack()
+        if early is None:
+            return None
+        sighting, plan, lift, lift_count, down = early
+        descend, release, _ = self._phases
+        hand_over_s = self.backend.hand_over_s(release.duration_s)
+        if self._belt_now().left_s(lift_count, self.io.belt_count(), down) < hand_over_s:
+            self._queue.appendleft(sighting)
+            return None
+        return self._hand_over(sighting, plan, lift, lift_count, (descend, release))
+
+    def _plan_from_the_stack(self) -> _EarlyMeeting | None:
+        """The meeting of the oldest box seen, from a lift off the stack that starts where the release ends by the
+        chain's plan from its start count, once the link can have queued the lift behind the release
+        (`Backend.hand_over_s`): (sighting, plan, lift, the lift's count, the release's planned start count). None
+        when no box is seen, or the chain has no count to plan from; a box the window cannot serve is written
+        off."""
         if not self._queue or self._chain_from is None or self._tracked is None:
             return None
-        descend, release, _ = self._phases
+        descend, release = (p for p in self._phases if p.name in ("descend_place", "release"))
         sighting, (count, lead_s) = self._queue.popleft(), self._chain_from
         phases = self._tracked.plan.phases
         chain_s = lead_s + sum(p.duration_s for p in phases[:[p.name for p in phases].index(descend.name) + 1])
@@ -275,12 +296,7 @@ class TrackingCellRun(CellRun):
         lift_count = belt.after(max(release.duration_s, hand_over_s) + LIFT_MARGIN_S, down)
         plan = self._plan_meeting(sighting, release.box + 1, lift.end, belt.time_at(lift_count) + lift.duration_s,
                                   belt, from_rest=False)
-        if plan is None:
-            return None
-        if belt.left_s(lift_count, self.io.belt_count(), down) < hand_over_s:  # plan again with the arm down
-            self._queue.appendleft(sighting)
-            return None
-        return self._hand_over(sighting, plan, lift, lift_count, (descend, release))
+        return None if plan is None else (sighting, plan, lift, lift_count, down)
 
     def _lift_into_meeting(self) -> CellState | None:
         """On a real-time backend, with the box down on the stack (the PLC runs the release on) and the next one
@@ -320,8 +336,12 @@ class TrackingCellRun(CellRun):
         return self._home()
 
     def _rehoming(self) -> CellState:
-        """After a lost box or an aborted pick: the end-stop cell's re-homing; the arm then stands at home."""
+        """After a lost box or an aborted pick: the end-stop cell's re-homing; the arm then stands at home (a meeting
+        planned from the stack is dropped, its box planned again from there)."""
         self._watch.carrying = False
+        if self._early is not None:
+            self._queue.appendleft(self._early[0])
+            self._early = None
         state = super()._rehoming()
         self._where = "home"
         return state
@@ -429,12 +449,17 @@ class TrackingCellRun(CellRun):
             self._queue.append(sighting)
 
     def _on_sample(self, sample: TrackingSample) -> None:
-        """The end-stop cell's sample hook, the trigger watched, and the belt speed while a box is followed."""
+        """The end-stop cell's sample hook, the trigger watched, the next box's meeting planned while this one is
+        carried on a real-time backend (handed over as the arm comes down, `_meet_from_the_descent`), and the belt
+        speed while a box is followed."""
         super()._on_sample(sample)
         flags, phase = self._flags, self._phase
         if flags.halted:
             return
         self._watch_trigger()
+        if (self.backend.real_time and phase is not None and phase.name == "transfer" and self._queue
+                and self._early is None and flags.trip is None):
+            self._early = self._plan_from_the_stack()
         if phase is None or phase.name not in FOLLOW_PHASES or flags.trip is not None:
             return
         trip = _belt_speed_trip(phase.name, abs(self.io.belt_speed_m_s()), self._planned_speed_m_s,
