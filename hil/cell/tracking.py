@@ -102,6 +102,28 @@ class _BeltReading:
         return self.time_s + (count - self.count) / self.counts_per_s
 
 
+def _stack_counts(belt: _BeltReading, chain_from: tuple[int, float], plan: tuple[PhaseProfile, ...],
+                  descend: PhaseProfile, release: PhaseProfile, hand_over_s: float) -> tuple[int, int]:
+    """The belt counts the release starts on (by the plan of the chain started on `chain_from`: a count, and s to
+    the plan) and the lift off the stack after it: once the release has ended and the link can have queued the
+    lift behind it (`hand_over_s` from the release's start)."""
+    count, lead_s = chain_from
+    names = [p.name for p in plan]
+    down = belt.after(lead_s + sum(p.duration_s for p in plan[:names.index(descend.name) + 1]), count)
+    return down, belt.after(max(release.duration_s, hand_over_s) + LIFT_MARGIN_S, down)
+
+
+def _short_lead(planned_at: _BeltReading, start_count: int, now: int) -> str | None:
+    """Why a meeting planned from `planned_at` to start on `start_count` can no longer be handed over at the belt
+    count `now` (less than `HAND_OVER_S` of its lead left), or None."""
+    left_s = planned_at.left_s(start_count, now)
+    if left_s >= HAND_OVER_S:
+        return None
+    took_s = (now - planned_at.count) / planned_at.counts_per_s
+    return (f"the meeting took {took_s:.2f} s to plan, leaving {max(left_s, 0.0):.2f} s of its {START_LEAD_S:.1f} s "
+            f"start lead to hand it over (needs {HAND_OVER_S:.1f} s); box written off")
+
+
 def _belt_speed_trip(phase: str, speed_m_s: float, planned_m_s: float, tol: float) -> Trip | None:
     """The trip of a pick whose belt runs off its planned speed by more than `tol` of it, or None."""
     if abs(speed_m_s - planned_m_s) <= tol * planned_m_s:
@@ -259,10 +281,9 @@ class TrackingCellRun(CellRun):
         return CellState.RETURNING
 
     def _meet_from_the_descent(self) -> CellState | None:
-        """On a real-time backend, with the next box seen before the arm is down: hand over the descent, the release
-        (run on from it by the PLC) and the lift off the stack into that box's meeting, planned while the box was
-        carried (`_plan_from_the_stack`) or now. Nothing is handed over when no box is seen, or too little of the
-        lift's lead is left to queue it behind the release (the box is planned again with the arm down)."""
+        """On a real-time backend, with the next box seen: hand over the descent, the release (run on from it by the
+        PLC) and the lift into that box's meeting, planned while this box was carried or now; nothing when too
+        little of the lift's lead is left to queue it behind the release (planned again with the arm down)."""
         self._update_signals()
         self._watch_trigger()
         early, self._early = self._early, None
@@ -278,38 +299,32 @@ class TrackingCellRun(CellRun):
         return self._hand_over(sighting, plan, lift, lift_count, (descend, release))
 
     def _plan_from_the_stack(self) -> _EarlyMeeting | None:
-        """The meeting of the oldest box seen, from a lift off the stack that starts where the release ends by the
-        chain's plan from its start count, once the link can have queued the lift behind the release
-        (`Backend.hand_over_s`): (sighting, plan, lift, the lift's count, the release's planned start count). None
-        when no box is seen, or the chain has no count to plan from; a box the window cannot serve is written
-        off."""
+        """The oldest box seen met from a lift off the stack on the count `_stack_counts` gives; None when no box is
+        seen or the chain has no count to plan from (a box the window cannot serve is written off)."""
         if not self._queue or self._chain_from is None or self._tracked is None:
             return None
         descend, release = (p for p in self._phases if p.name in ("descend_place", "release"))
-        sighting, (count, lead_s) = self._queue.popleft(), self._chain_from
-        phases = self._tracked.plan.phases
-        chain_s = lead_s + sum(p.duration_s for p in phases[:[p.name for p in phases].index(descend.name) + 1])
-        lift = self._tracker.lift_off_stack(release.box, release.end, at_rest=False)
-        belt = self._belt_now()
-        down = belt.after(chain_s, count)  # the release's planned start: the lift can be handed over from then on
-        hand_over_s = self.backend.hand_over_s(release.duration_s)
-        lift_count = belt.after(max(release.duration_s, hand_over_s) + LIFT_MARGIN_S, down)
-        plan = self._plan_meeting(sighting, release.box + 1, lift.end, belt.time_at(lift_count) + lift.duration_s,
-                                  belt, from_rest=False)
+        sighting, belt = self._queue.popleft(), self._belt_now()
+        down, lift_count = _stack_counts(belt, self._chain_from, self._tracked.plan.phases, descend, release,
+                                         self.backend.hand_over_s(release.duration_s))
+        lift, plan = self._meeting_after_lift(sighting, release, belt, lift_count)
         return None if plan is None else (sighting, plan, lift, lift_count, down)
 
-    def _lift_into_meeting(self) -> CellState | None:
-        """On a real-time backend, with the box down on the stack (the PLC runs the release on) and the next one
-        seen: plan that box's meeting from a lift off the stack on the belt count `START_LEAD_S` after the
-        planning, and hand it over; the PC's latency at the boundary cannot make the meeting late. A box the
-        window cannot serve is written off, and the lift ends at rest as usual."""
-        release, _ = self._phases
-        sighting = self._queue.popleft()
+    def _meeting_after_lift(self, sighting: TrackedSighting, release: PhaseProfile, belt: _BeltReading,
+                            lift_count: int) -> tuple[PhaseProfile, TrackedPlan | None]:
+        """The lift off the stack after `release` (ending moving up), and the meeting it runs into from `lift_count`."""
         lift = self._tracker.lift_off_stack(release.box, release.end, at_rest=False)
-        belt = self._belt_now()
+        return lift, self._plan_meeting(sighting, release.box + 1, lift.end,
+                                        belt.time_at(lift_count) + lift.duration_s, belt, from_rest=False)
+
+    def _lift_into_meeting(self) -> CellState | None:
+        """On a real-time backend, with the box down on the stack (the PLC runs the release on) and the next one seen:
+        plan its meeting from a lift off the stack on the belt count `START_LEAD_S` after the planning, and hand it
+        over. A box the window cannot serve is written off, and the lift ends at rest as usual."""
+        release, _ = self._phases
+        sighting, belt = self._queue.popleft(), self._belt_now()
         start_count = belt.after(START_LEAD_S)
-        plan = self._plan_meeting(sighting, release.box + 1, lift.end, belt.time_at(start_count) + lift.duration_s,
-                                  belt, from_rest=False)
+        lift, plan = self._meeting_after_lift(sighting, release, belt, start_count)
         if plan is None or not self._in_time(sighting, belt, start_count):
             return None
         return self._hand_over(sighting, plan, lift, start_count, (release,))
@@ -377,15 +392,10 @@ class TrackingCellRun(CellRun):
         """True when, planned, the meeting starting on `start_count` can still be handed over: `HAND_OVER_S` of its
         lead left on the belt's own count. Otherwise the box is written off: a meeting started late would come
         down where the box was."""
-        now = self.io.belt_count()
-        left_s = planned_at.left_s(start_count, now)
-        if left_s >= HAND_OVER_S:
-            return True
-        took_s = (now - planned_at.count) / planned_at.counts_per_s
-        self._fault(sighting.feed, "box_missed", f"the meeting took {took_s:.2f} s to plan, leaving "
-                    f"{max(left_s, 0.0):.2f} s of its {START_LEAD_S:.1f} s start lead to hand it over (needs "
-                    f"{HAND_OVER_S:.1f} s); box written off", recovery="skip")
-        return False
+        short = _short_lead(planned_at, start_count, self.io.belt_count())
+        if short is not None:
+            self._fault(sighting.feed, "box_missed", short, recovery="skip")
+        return short is None
 
     def _plan_meeting(self, sighting: TrackedSighting, slot: int, start: AxisState, start_s: float,
                       belt: _BeltReading, *, from_rest: bool) -> TrackedPlan | None:
@@ -403,25 +413,18 @@ class TrackingCellRun(CellRun):
 
     def _to_ready(self) -> CellState | None:
         """Move to rest above the window's start."""
-        slot = self._placed + 1
-        from_home = self._where == "home"
+        slot, from_home = self._placed + 1, self._where == "home"
         wait = self._plan(lambda: self._tracker.plan_wait(slot, self._at, from_home=from_home), self._feed_now)
-        if wait is None:
-            return CellState.STOPPED
-        stopped = self._run_phase(wait, self._feed_now)
-        if stopped is not None:
-            return stopped
-        self._at, self._where = wait.end, "ready"
-        return None
+        stopped = CellState.STOPPED if wait is None else self._run_phase(wait, self._feed_now)
+        if stopped is None and wait is not None:
+            self._at, self._where = wait.end, "ready"
+        return stopped
 
     def _home(self) -> CellState:
         """Every box is through: back home from the stack."""
         slot, start = self._placed, self._at
         back = self._plan(lambda: self._planner.plan_return(slot, start, None), self._feed_now)
-        if back is None:
-            return CellState.STOPPED
-        stopped = self._run_phase(back, self._feed_now)
-        return stopped or CellState.DONE
+        return CellState.STOPPED if back is None else (self._run_phase(back, self._feed_now) or CellState.DONE)
 
     @property
     def _feed_now(self) -> int:
@@ -449,9 +452,8 @@ class TrackingCellRun(CellRun):
             self._queue.append(sighting)
 
     def _on_sample(self, sample: TrackingSample) -> None:
-        """The end-stop cell's sample hook, the trigger watched, the next box's meeting planned while this one is
-        carried on a real-time backend (handed over as the arm comes down, `_meet_from_the_descent`), and the belt
-        speed while a box is followed."""
+        """The end-stop cell's sample hook, the trigger watched, on a real-time backend the next box's meeting planned
+        while this one is carried (`_meet_from_the_descent`), and the belt speed while a box is followed."""
         super()._on_sample(sample)
         flags, phase = self._flags, self._phase
         if flags.halted:
