@@ -408,6 +408,32 @@ def test_motion_armed_behind_a_dwell_is_queued_in_a_chunk_the_plc_checks_before_
     assert status.start_count == target and status.positions == tuple(driver.scale.counts(lift[-1]))
 
 
+def test_motion_cut_behind_a_dwell_but_armed_after_it_starts_from_rest_as_one_chunk(emulator, scenario):
+    """The lift off the stack of the end-stop cell: given with the release but armed only once the cell has seen
+    the box let go, it starts from rest; the chunks it was cut into to follow the dwell are merged back, so the
+    link has one hand-over to make in time, not one every few segments."""
+    driver = open_driver(emulator.url, scenario)
+    starts, start = [], driver.client.start
+
+    def recorded(bank, table, **options):
+        starts.append(table.n_segments)
+        return start(bank, table, **options)
+
+    driver.client.start = recorded
+    try:
+        q0 = home_q(scenario)
+        release = np.repeat(q0[None, :], 11, axis=0)
+        lift = quintic(q0, q0 + [-0.02, 0.6, -0.4, 0.8], 1.5)
+        (dwell, ticket), _ = link.queue_phases(driver, [], [], [(release, False, 0.0, False), (lift, False, 0.0, None)])
+        assert driver._banks.pending[0].table.n_segments < 150  # cut to follow the dwell
+        _serve_until(driver, lambda s: driver.progress(dwell).done, "end of the dwell")
+        driver.arm(ticket)
+        status = _serve_until(driver, lambda s: driver.progress(ticket).done, "end of the lift")
+    finally:
+        driver.close()
+    assert starts == [10, 150] and status.positions == tuple(driver.scale.counts(lift[-1]))
+
+
 def test_the_link_queues_behind_a_chunk_no_more_than_it_can_hand_over_in_that_chunks_time():
     """`LinkTiming.queued_segments`: the longest chunk whose queue hand-over (two polls, the download and the START
     at twice their cost, the PLC's check two pairs a scan) fits in the chunk ahead, at most a bank; uncut (a whole

@@ -293,8 +293,12 @@ class _Chunk:
         return all(phase.armed for phase, _, _ in self.pieces)
 
     def append(self, phase: _Phase, piece: SegmentTable) -> None:
-        """Add the next segments (of a phase this chunk's last phase runs into)."""
-        self.pieces.append((phase, self.table.n_segments, piece.n_segments))
+        """Add the next segments (of a phase this chunk's last phase runs into, or more of that phase)."""
+        last, first, count = self.pieces[-1]
+        if last is phase:
+            self.pieces[-1] = (phase, first, count + piece.n_segments)
+        else:
+            self.pieces.append((phase, self.table.n_segments, piece.n_segments))
         self.table = SegmentTable(self.table.start_counts, np.vstack([self.table.counts, piece.counts]),
                                   np.vstack([self.table.frequencies_hz, piece.frequencies_hz]), self.table.segment_ms)
 
@@ -355,12 +359,32 @@ class _Banks:
         """Download chunks in order into free banks (ahead of time, unarmed ones too) and start the armed ones."""
         while self.pending:
             chunk = self.pending[0]
+            if chunk.armed and not self.in_flight:
+                self._uncut(chunk)
             if not self._download(client, chunk):
                 return
             if not chunk.armed or (chunk.start_at_count is not None and any(c.counting for c in self.in_flight)):
                 return  # one START at a belt count at a time: the PLC has one target word
             self._start(client, chunk)
             on_dated(chunk)
+
+    def _uncut(self, chunk: _Chunk) -> None:
+        """As `chunk` starts from rest, merge back into it (up to a bank) the chunks cut to follow it (`add`): with no
+        chunk ahead to be checked behind, the cuts would only add hand-overs the link must make in time."""
+        if chunk.limit >= BANK_SEGMENTS:
+            return
+        while len(self.pending) > 1:
+            after = self.pending[1]
+            first, last = after.pieces[0][0], chunk.pieces[-1][0]
+            runs_on = first is last or (last.continues and first.valve is None)
+            if not (runs_on and after.armed and chunk.table.n_segments + after.table.n_segments <= BANK_SEGMENTS):
+                break
+            for phase, start, count in after.pieces:
+                chunk.append(phase, _rows(after.table, start, start + count))
+                phase.first_chunk = chunk if phase.first_chunk is after else phase.first_chunk
+                phase.last_chunk = chunk if phase.last_chunk is after else phase.last_chunk
+            self.pending.remove(after)
+        chunk.limit = BANK_SEGMENTS
 
     def _download(self, client: PlcClient, chunk: _Chunk) -> bool:
         """Have the chunk's words in a bank (only what is new since it was staged); False while no bank is free."""
