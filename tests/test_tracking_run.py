@@ -75,3 +75,12 @@ def test_other_belt_speeds_stack_every_box(hil, speed_mm_s, spawn_distance_mm, i
     assert result.data["boxes_placed"] == 27 and result.data["pick_error_mm"]["max"] <= 2.0
     speeds = result.data["belt_speed_at_pick_mm_s"]
     assert np.allclose([speeds["min"], speeds["max"]], speed_mm_s, rtol=0.01)
+
+
+def test_a_box_the_trigger_beam_chatters_on_is_imaged_once(hil):
+    """Seed 1: box 4 breaks the trigger beam twice within 8 ms (the sampled beam chatters on its edge). A second
+    edge sooner than a box length of belt travel is the same box: before, it was imaged again as the next feed,
+    written off as met too late, and every later box was reported one feed on."""
+    result = hil("run", "tracking", "--seed", "1", "--no-record", json=True)
+    assert result.code == 0, result.data["faults"]
+    assert result.data["boxes_placed"] == 27 and result.data["faults"] == []

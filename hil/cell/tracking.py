@@ -143,12 +143,20 @@ class BeltCamera:
         # Where a box's centre is when its leading face breaks the beam.
         self._expected_xy_m = (beam.x_m + conveyor.box_size_m[0] / 2.0, conveyor.centre_y_m)
         self._blocked = False
+        # The next box breaks the beam a box length of belt travel after this one at the soonest: an edge sooner is
+        # the sampled beam chattering on the same box's edge.
+        self._box_counts = conveyor.box_size_m[0] * conveyor.encoder_counts_per_m
+        self._last_edge_count: int | None = None
 
     def update(self, blocked: bool, feed: int, q: np.ndarray) -> Imaged | None:
         """The trigger beam as sampled this control step (`blocked`); on its rising edge, image box `feed`."""
         rising, self._blocked = blocked and not self._blocked, blocked
         if not rising:
             return None
+        count = self._io.belt_count()
+        if self._last_edge_count is not None and count - self._last_edge_count < self._box_counts:
+            return None
+        self._last_edge_count = count
         out = Imaged()
         if arm_in_view(self._camera, self._arm, q, self._scenario.camera):
             out.find(Finding(feed, "vision_no_box", "the arm was in the camera's view at the trigger; box written off",
