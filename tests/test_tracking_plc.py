@@ -21,9 +21,13 @@ def _picked_moving(data):
 
 
 def test_tracking_on_the_embedded_emulator_picks_every_box_moving(hil):
+    """At the simulation's pace: the next meeting is planned while a box is carried and its lift off the stack is
+    queued behind the release, so the arm never waits at the stack (the cycle is the PLC's real time: 1.54-1.57 s
+    measured, as in the simulation; with the lift handed over once the PLC stood at rest, 0.1 s more a box)."""
     result = hil("run", "tracking", "--boxes", BOXES, "--backend", "plc", "--no-record", json=True)
     assert result.code == 0, result.data["faults"]
     _picked_moving(result.data)
+    assert result.data["cycle_time_s"]["mean"] <= 1.6
 
 
 def test_the_pick_on_the_embedded_emulator_holds_its_budget_under_cpu_burners(hil):
