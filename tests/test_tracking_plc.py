@@ -20,14 +20,18 @@ def _picked_moving(data):
     assert 148.5 <= data["belt_speed_at_pick_mm_s"]["min"] <= data["belt_speed_at_pick_mm_s"]["max"] <= 151.5
 
 
-def test_tracking_on_the_embedded_emulator_picks_every_box_moving(hil):
+def test_tracking_on_the_embedded_emulator_picks_every_box_moving(hil, monkeypatch):
     """At the simulation's pace: the next meeting is planned while a box is carried and its lift off the stack is
     queued behind the release, so the arm never waits at the stack (the cycle is the PLC's real time: 1.54-1.57 s
-    measured, as in the simulation; with the lift handed over once the PLC stood at rest, 0.1 s more a box)."""
+    measured, as in the simulation; with the lift handed over once the PLC stood at rest, 0.1 s more a box). Box
+    2's planning is stalled 0.15 s (ten times what it takes here), and still done long before box 1 comes down:
+    planned as the arm came down, 21 ms were left for it and the box was planned again with the arm down."""
+    calls = _stall_the_first_plan_from_the_stack(monkeypatch, 0.15)
     result = hil("run", "tracking", "--boxes", BOXES, "--backend", "plc", "--no-record", json=True)
     assert result.code == 0, result.data["faults"]
     _picked_moving(result.data)
     assert result.data["cycle_time_s"]["mean"] <= 1.6
+    assert calls[0] == 2 and calls.count(2) == 1  # box 2 planned once, from the lift off the stack
 
 
 def test_the_pick_on_the_embedded_emulator_holds_its_budget_under_cpu_burners(hil):
@@ -113,17 +117,6 @@ def _stopped_as_it_leaves_the_stack(result) -> None:
 # Longer than a meeting planned while the box before is carried may take: it is planned as the box is seen, about
 # half a second before the arm comes down on the stack, and must be handed over by the release's start and 20 ms.
 EARLY_STALL_S = 0.8
-
-
-def test_a_meeting_planned_while_the_box_before_is_carried_leaves_its_planning_out_of_the_hand_over(hil, monkeypatch):
-    """Box 2 is seen while box 1 is carried, and its meeting is planned then, in the sample hook: planning that takes
-    0.15 s (ten times what it takes here) is still done long before box 1 comes down, so the lift off the stack
-    is queued behind the release as usual. Planned as the arm came down, 21 ms were left for it."""
-    calls = _stall_the_first_plan_from_the_stack(monkeypatch, 0.15)
-    result = hil("run", "tracking", "--boxes", BOXES, "--backend", "plc", "--no-record", json=True)
-    assert result.code == 0, result.data["faults"]
-    _picked_moving(result.data)
-    assert calls[0] == 2 and calls.count(2) == 1  # box 2 planned once, from the lift off the stack
 
 
 def test_a_meeting_planned_too_slowly_before_the_descent_is_planned_again_with_the_arm_down(hil, monkeypatch):
