@@ -71,3 +71,26 @@ def test_drawing_over_the_still_backdrop_gives_the_image_of_one_whole_drawing(sc
         assert np.array_equal(layered.seg, whole.seg)
         assert np.array_equal(layered.rgb, whole.rgb)
         assert np.array_equal(camera.render(world.client).rgb, whole.rgb)  # the still bodies are drawn again
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_frame_drawn_only_around_the_moving_bodies_is_the_whole_drawing_within_a_grey_level(scenario, seed):
+    # Boxes on the belt at different places and the arm at a random pose, in view or not: only windows
+    # around them are drawn, over the backdrop. TinyRenderer's float rounding may move a lit face's exact
+    # integer colour by one grey level; what is drawn where is the same.
+    rng = np.random.default_rng(seed)
+    camera = Camera(scenario.camera)
+    with World(scenario, np.random.default_rng(seed)) as world:
+        world.step_for(1.0 + 1.5 * seed)
+        world.robot.reset(world.home_q() + rng.uniform([-0.08, -1.2, -1.5, -3.0], [0.0, 1.2, 1.5, 3.0]))
+        backdrop = world.camera_backdrop(camera)
+        windows = camera._windows(world.client, backdrop.bodies)
+        layered = camera.render(world.client, backdrop=backdrop)
+        whole = camera.render(world.client)
+    area = sum(w.width * w.height for w in windows)
+    in_view = set(np.unique(whole.seg).tolist()) - backdrop.bodies - {-1}
+    assert (area > 0) == bool(in_view)  # nothing is drawn when only the backdrop is in view
+    assert area < 0.6 * scenario.camera.width_px * scenario.camera.height_px
+    assert all(w.width % 2 == 0 for w in windows)
+    assert np.array_equal(layered.seg, whole.seg)
+    assert np.abs(layered.rgb.astype(int) - whole.rgb).max() <= 1

@@ -65,6 +65,44 @@ class Frame:
 
 
 @dataclass(frozen=True)
+class Window:
+    """A rectangle of the image: first column and row, width and height (pixels)."""
+
+    u0: int
+    v0: int
+    width: int
+    height: int
+
+    @staticmethod
+    def clipped(u0: int, v0: int, u1: int, v1: int, image: Window) -> Window | None:
+        """Columns u0..u1 and rows v0..v1 (ends excluded) cut to `image`, of even width; None when nothing
+        is left."""
+        u0, v0 = max(u0, image.u0), max(v0, image.v0)
+        u1, v1 = min(u1, image.u0 + image.width), min(v1, image.v0 + image.height)
+        return Window(u0, v0, u1 - u0, v1 - v0).even_width(image) if u1 > u0 and v1 > v0 else None
+
+    def even_width(self, image: Window) -> Window:
+        """The window one column wider when its width is odd (on the right, or on the left at the edge of
+        `image`, whose width is even): TinyRenderer shades an odd-width drawing unlike the whole image."""
+        if self.width % 2 == 0:
+            return self
+        u0 = self.u0 if self.u0 + self.width < image.u0 + image.width else self.u0 - 1
+        return Window(u0, self.v0, self.width + 1, self.height)
+
+    def overlaps(self, other: Window) -> bool:
+        """True when the two share a pixel."""
+        return (self.u0 < other.u0 + other.width and other.u0 < self.u0 + self.width
+                and self.v0 < other.v0 + other.height and other.v0 < self.v0 + self.height)
+
+    def around(self, other: Window) -> Window:
+        """The smallest window that holds both."""
+        u0, v0 = min(self.u0, other.u0), min(self.v0, other.v0)
+        u1 = max(self.u0 + self.width, other.u0 + other.width)
+        v1 = max(self.v0 + self.height, other.v0 + other.height)
+        return Window(u0, v0, u1 - u0, v1 - v0)
+
+
+@dataclass(frozen=True)
 class MovingRegion:
     """A part of the scene that moves during an exposure (the running belt and what it carries): the corners
     of its footprint at the height of what moves on it (world frame, m) and its velocity (world frame, m/s)."""
@@ -84,6 +122,7 @@ class Backdrop:
     rgb: np.ndarray
     depth: np.ndarray
     seg: np.ndarray
+    bodies: frozenset[int] = frozenset()
 
 
 def _visible_shapes(client: Client, body_ids) -> tuple[tuple[int, int, int, tuple[float, ...]], ...]:
@@ -97,6 +136,76 @@ def _visible_shapes(client: Client, body_ids) -> tuple[tuple[int, int, int, tupl
             if rgba[3] > 0.0:
                 shapes.append((body, link, index, rgba))
     return tuple(shapes)
+
+
+def _drawn_shape_corners_m(client: Client, still_bodies: frozenset[int]) -> list[np.ndarray] | None:
+    """Per drawn visual shape of the bodies other than `still_bodies`, the corners (8 x 3, world m) of the
+    box that holds it; None when one of them is a mesh or a plane (no extent to bound)."""
+    cid = client.id
+    shapes = []
+    for index in range(p.getNumBodies(physicsClientId=cid)):
+        body = p.getBodyUniqueId(index, physicsClientId=cid)
+        if body in still_bodies:
+            continue
+        frames: dict[int, tuple] = {}
+        for row in p.getVisualShapeData(body, physicsClientId=cid):
+            link, kind, dims, offset, turn, rgba = row[1], row[2], row[3], row[5], row[6], row[7]
+            if rgba[3] <= 0.0:
+                continue
+            half = _half_extents_m(kind, dims)
+            if half is None:
+                return None
+            if link not in frames:
+                frames[link] = _link_frame(cid, body, link)
+            position, orientation = p.multiplyTransforms(*frames[link], offset, turn)
+            rotation = np.reshape(p.getMatrixFromQuaternion(orientation), (3, 3))
+            shapes.append(np.asarray(position) + (_CUBE_SIGNS * half) @ rotation.T)
+    return shapes
+
+
+# The eight corners of a unit cube about the origin, as signs.
+_CUBE_SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+
+
+def _half_extents_m(kind: int, dims) -> np.ndarray | None:
+    """Half extents of the box around a primitive visual shape in its own frame; None for a mesh or a plane."""
+    if kind == p.GEOM_BOX:
+        return 0.5 * np.asarray(dims[:3], dtype=float)
+    if kind == p.GEOM_SPHERE:
+        return np.full(3, float(dims[0]))
+    if kind in (p.GEOM_CYLINDER, p.GEOM_CAPSULE):
+        length, radius = float(dims[0]), float(dims[1])
+        return np.array([radius, radius, length / 2.0 + (radius if kind == p.GEOM_CAPSULE else 0.0)])
+    return None
+
+
+def _link_frame(cid: int, body: int, link: int) -> tuple:
+    """(position, orientation) of a link's URDF frame in the world, the frame visual shapes are given in (a
+    base's pose is its centre of mass's)."""
+    if link >= 0:
+        state = p.getLinkState(body, link, computeForwardKinematics=True, physicsClientId=cid)
+        return state[4], state[5]
+    position, orientation = p.getBasePositionAndOrientation(body, physicsClientId=cid)
+    inertial = p.getDynamicsInfo(body, -1, physicsClientId=cid)
+    return p.multiplyTransforms(position, orientation, *p.invertTransform(inertial[3], inertial[4]))
+
+
+def _merged(windows: list[Window], image: Window) -> list[Window]:
+    """The windows (of `image`) with every overlapping pair replaced by the rectangle around both (of even
+    width), until none overlap."""
+    merged = list(windows)
+    joined = True
+    while joined:
+        joined = False
+        for i in range(len(merged)):
+            for j in range(i + 1, len(merged)):
+                if merged[i].overlaps(merged[j]):
+                    merged[i] = merged[i].around(merged.pop(j)).even_width(image)
+                    joined = True
+                    break
+            if joined:
+                break
+    return merged
 
 
 @contextmanager
@@ -181,14 +290,39 @@ class Camera:
             rgb, _, seg = self._draw(client)
             self._paint_floor(rgb, seg)
             return Frame(rgb=rgb, seg=seg)
-        with _hidden(client, backdrop.shapes):
-            rgb, depth, seg = self._draw(client)
-        # Per pixel the nearer surface wins, as it does inside one drawing: the result is exact.
-        nearer = np.flatnonzero(depth < backdrop.depth)
         out_rgb, out_seg = backdrop.rgb.copy(), backdrop.seg.copy()
-        out_rgb.reshape(-1, 3)[nearer] = rgb.reshape(-1, 3)[nearer]
-        out_seg.reshape(-1)[nearer] = seg.reshape(-1)[nearer]
+        windows = self._windows(client, backdrop.bodies)
+        if not windows:
+            return Frame(rgb=out_rgb, seg=out_seg)  # nothing but the backdrop in view
+        with _hidden(client, backdrop.shapes):
+            drawings = [(window, self._draw(client, window)) for window in windows]
+        # Per pixel the nearer surface wins, as it does inside one drawing.
+        for window, (rgb, depth, seg) in drawings:
+            rows, cols = slice(window.v0, window.v0 + window.height), slice(window.u0, window.u0 + window.width)
+            nearer = depth < backdrop.depth[rows, cols]
+            np.copyto(out_rgb[rows, cols], rgb, where=nearer[:, :, None])
+            np.copyto(out_seg[rows, cols], seg, where=nearer)
         return Frame(rgb=out_rgb, seg=out_seg)
+
+    def _windows(self, client: Client, still_bodies: frozenset[int]) -> list[Window]:
+        """Rectangles of the image, none overlapping, that hold every pixel a visual shape of the bodies other
+        than `still_bodies` can cover (a pixel's margin): TinyRenderer's cost grows with the pixels it draws.
+        The whole image when a shape may come near the camera or is a mesh, or the image width is odd."""
+        full = Window(0, 0, self.config.width_px, self.config.height_px)
+        shapes = _drawn_shape_corners_m(client, still_bodies)
+        if shapes is None or full.width % 2:
+            return [full]
+        windows = []
+        for corners in shapes:
+            in_camera_z = corners @ self.camera_from_world[2, :3] + self.camera_from_world[2, 3]
+            if in_camera_z.min() <= NEAR_M:
+                return [full]
+            uv = self.project(corners)
+            (u0, v0), (u1, v1) = np.floor(uv.min(axis=0)) - 1, np.ceil(uv.max(axis=0)) + 2
+            window = Window.clipped(int(u0), int(v0), int(u1), int(v1), full)
+            if window is not None:
+                windows.append(window)
+        return _merged(windows, full)
 
     def backdrop(self, client: Client, body_ids: Sequence[int]) -> Backdrop:
         """The bodies that never move drawn alone, once, for `render(backdrop=...)`."""
@@ -197,18 +331,24 @@ class Camera:
         with _hidden(client, _visible_shapes(client, [b for b in others if b not in body_ids])):
             rgb, depth, seg = self._draw(client)
         self._paint_floor(rgb, seg)
-        return Backdrop(shapes=_visible_shapes(client, body_ids), rgb=rgb, depth=depth, seg=seg)
+        return Backdrop(shapes=_visible_shapes(client, body_ids), rgb=rgb, depth=depth, seg=seg,
+                        bodies=frozenset(body_ids))
 
     def _paint_floor(self, rgb: np.ndarray, seg: np.ndarray) -> None:
         np.copyto(rgb, self._floor_rgb, where=(seg < 0)[:, :, None])
 
-    def _draw(self, client: Client) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _draw(self, client: Client, window: Window | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """RGB, depth buffer and segmentation mask of the whole image, or of `window` of it."""
         width, height = self.config.width_px, self.config.height_px
+        projection = self._projection
+        if window is not None:
+            projection = self._window_projection(window)
+            width, height = window.width, window.height
         _, _, rgba, depth, seg = p.getCameraImage(
             width,
             height,
             viewMatrix=self._view,
-            projectionMatrix=self._projection,
+            projectionMatrix=projection,
             renderer=p.ER_TINY_RENDERER,
             lightDirection=LIGHT_DIRECTION,
             lightAmbientCoeff=LIGHT_AMBIENT,
@@ -220,6 +360,19 @@ class Camera:
         rgb = np.ascontiguousarray(np.reshape(rgba, (height, width, 4))[:, :, :3], dtype=np.uint8)
         return (rgb, np.reshape(depth, (height, width)),
                 np.reshape(seg, (height, width)).astype(np.int32, copy=False))
+
+    def _window_projection(self, window: Window) -> list[float]:
+        """The projection that draws `window` of the image as an image of its own, pixel for pixel: clip space
+        scaled and shifted so that the window's columns and rows land where TinyRenderer samples them
+        (viewport x = column, y = H - 1 - row)."""
+        full_w, full_h = self.config.width_px, self.config.height_px
+        w, h = window.width, window.height
+        bottom = full_h - h - window.v0  # the window's lowest viewport row
+        shift = np.eye(4)
+        shift[0, 0], shift[0, 3] = full_w / w, (full_w - 2.0 * window.u0 - w) / w
+        shift[1, 1], shift[1, 3] = full_h / h, (full_h - 2.0 * bottom - h) / h
+        full = np.asarray(self._projection, dtype=float).reshape(4, 4).T  # pybullet's lists are column-major
+        return (shift @ full).T.reshape(-1).tolist()
 
     def floor_footprint_xy_m(self, margin_m: float = 0.01) -> tuple[float, float, float, float]:
         """(x_min, x_max, y_min, y_max) of the floor (z = 0) the image can show, widened by `margin_m`."""
