@@ -50,10 +50,15 @@ def rectangles(centre_xy_m, half_size_m, yaw_rad) -> np.ndarray:
     return np.stack([x, y], axis=-1) + np.asarray(centre_xy_m, dtype=float)[..., None, :]
 
 
-def _point_segment_m(points, a, b) -> np.ndarray:
+def _point_segment_m2(points, a, b) -> np.ndarray:
+    """Squared distance (m²) from points to segments a-b (broadcast over the leading axes)."""
     ab = b - a
-    t = np.clip(np.sum((points - a) * ab, axis=-1) / np.sum(ab * ab, axis=-1), 0.0, 1.0)
-    return np.linalg.norm(points - (a + t[..., None] * ab), axis=-1)
+    ap = points - a
+    # Two coordinates written out: numpy's reductions over a length-2 axis cost several times as much.
+    t = (ap[..., 0] * ab[..., 0] + ap[..., 1] * ab[..., 1]) / (ab[..., 0] * ab[..., 0] + ab[..., 1] * ab[..., 1])
+    t = np.minimum(np.maximum(t, 0.0), 1.0)
+    dx, dy = ap[..., 0] - t * ab[..., 0], ap[..., 1] - t * ab[..., 1]
+    return dx * dx + dy * dy
 
 
 def _separated(p: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -61,30 +66,40 @@ def _separated(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     separated = np.zeros(np.broadcast_shapes(p.shape, q.shape)[:-2], dtype=bool)
     for polygon in (p, q):
         edge = np.roll(polygon, -1, axis=-2) - polygon
-        normal = np.stack([-edge[..., 1], edge[..., 0]], axis=-1)
-        on_p = np.einsum("...kd,...jd->...kj", normal, p)
-        on_q = np.einsum("...kd,...jd->...kj", normal, q)
-        apart = (on_p.max(axis=-1) < on_q.min(axis=-1)) | (on_q.max(axis=-1) < on_p.min(axis=-1))
-        separated |= apart.any(axis=-1)
+        # Projections of every corner (j) on every edge normal (k): (..., k, j).
+        nx, ny = -edge[..., :, None, 1], edge[..., :, None, 0]
+        on_p = nx * p[..., None, :, 0] + ny * p[..., None, :, 1]
+        on_q = nx * q[..., None, :, 0] + ny * q[..., None, :, 1]
+        apart = (_corner_max(on_p) < _corner_min(on_q)) | (_corner_max(on_q) < _corner_min(on_p))
+        separated |= apart[..., 0] | apart[..., 1] | apart[..., 2] | apart[..., 3]
     return separated
+
+
+# Over a quad's four corners (the last axis): numpy's reductions over so short an axis cost several times as much.
+def _corner_max(values: np.ndarray) -> np.ndarray:
+    return np.maximum(np.maximum(values[..., 0], values[..., 1]), np.maximum(values[..., 2], values[..., 3]))
+
+
+def _corner_min(values: np.ndarray) -> np.ndarray:
+    return np.minimum(np.minimum(values[..., 0], values[..., 1]), np.minimum(values[..., 2], values[..., 3]))
 
 
 def quad_gap_m(p, q) -> np.ndarray:
     """Horizontal gap between convex quads (..., 4, 2) and (..., 4, 2); 0 where they overlap."""
     p, q = np.broadcast_arrays(np.asarray(p, dtype=float), np.asarray(q, dtype=float))
-    gaps = [
-        _point_segment_m(a[..., :, None, :], b[..., None, :, :], np.roll(b, -1, axis=-2)[..., None, :, :])
+    gaps_m2 = [
+        _point_segment_m2(a[..., :, None, :], b[..., None, :, :], np.roll(b, -1, axis=-2)[..., None, :, :])
         .min(axis=(-1, -2))
         for a, b in ((p, q), (q, p))
     ]
-    return np.where(_separated(p, q), np.minimum(*gaps), 0.0)
+    return np.where(_separated(p, q), np.sqrt(np.minimum(*gaps_m2)), 0.0)
 
 
 def disc_gap_m(centre_xy_m, radius_m: float, q) -> np.ndarray:
     """Horizontal gap between discs (centres (..., 2)) and convex quads (..., 4, 2); 0 where they overlap."""
     centre = np.asarray(centre_xy_m, dtype=float)
     q = np.asarray(q, dtype=float)
-    edges = _point_segment_m(centre[..., None, :], q, np.roll(q, -1, axis=-2)).min(axis=-1)
+    edges = np.sqrt(_point_segment_m2(centre[..., None, :], q, np.roll(q, -1, axis=-2)).min(axis=-1))
     edge = np.roll(q, -1, axis=-2) - q
     cross = edge[..., 0] * (centre[..., None, 1] - q[..., 1]) - edge[..., 1] * (centre[..., None, 0] - q[..., 0])
     inside = np.all(cross >= 0.0, axis=-1)

@@ -43,8 +43,9 @@ _DURATION_TOL_S = 1e-9
 
 def _evaluate(knots_t_s, q, qd, qdd, jerk, t_s):
     """(q, qd, qdd, jerk) of a piecewise-constant-jerk motion at times `t_s`, clamped to its span."""
-    t = np.clip(np.asarray(t_s, dtype=float), 0.0, knots_t_s[-1])
-    k = np.clip(np.searchsorted(knots_t_s, t, side="right") - 1, 0, len(jerk) - 1)
+    # minimum/maximum rather than np.clip: the same numbers, without clip's per-call overhead on short arrays.
+    t = np.minimum(np.maximum(np.asarray(t_s, dtype=float), 0.0), knots_t_s[-1])
+    k = np.minimum(np.maximum(np.searchsorted(knots_t_s, t, side="right") - 1, 0), len(jerk) - 1)
     tau = t - knots_t_s[k]
     if q.ndim == 2:
         tau = tau[..., None]
