@@ -13,7 +13,7 @@ def test_bench_run_prints_wall_time_real_time_factor_size_and_every_part(capsys,
     out = capsys.readouterr().out
     assert "1/1 boxes placed" in out
     for label in ("wall time:", "simulated time:", "real-time factor:", "recording size:", "physics", "rendering",
-                  "vision", "recording", "cell hook", "calibration", "other"):
+                  "vision", "recording", "cell hook", "planning", "start-up", "calibration", "other"):
         assert label in out, label
     assert out_path.stat().st_size > 0
 

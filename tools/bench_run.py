@@ -5,9 +5,11 @@ Runs the scenario exactly as `hil run` does (vision on, recording on unless `--n
 the parts by wrapping them: physics (`World.step`, the engine and the per-step conveyor, feeder,
 cup and collision updates), rendering (`Camera.render`), vision (imaging chain, detection, pixel to
 world), recording (every `Recorder` method, the file sink's close included), the cell's per-sample
-hook and arm check, the calibration at start-up (its own renders count as rendering). Times are
+hook and arm check, planning (the motion planner's box, return, re-home and tracking legs), start-up
+(building the world, the camera rig, the recorder and the planner with its pallet-wide
+configuration choice), the calibration at start-up (its own renders count as rendering). Times are
 exclusive: a part called inside another counts once, in the inner part. "other" is the rest
-(planning, profile evaluation, the backend's loop, start-up). On a shared machine the wall time
+(profile evaluation, the backend's loop, the cell's decisions). On a shared machine the wall time
 includes waiting for a core; the process CPU time printed beside it does not.
 
 The physics floor is the same scene stepped again for the same simulated time in the same process
@@ -38,15 +40,18 @@ import numpy as np
 import hil.cell
 import hil.cell.camera
 import hil.runner
+from hil.cell.tracking import TrackingCellRun
 from hil.config import load_scenario
 from hil.planning.pallet import pallet_cells
+from hil.planning.plan import MotionPlanner
+from hil.planning.tracking import TrackingPlanner
 from hil.recording import Recorder
 from hil.sim.camera import Camera
 from hil.sim.stack import build_pattern
 from hil.sim.world import World
 from hil.vision.imaging import Imaging
 
-PARTS = ("physics", "rendering", "vision", "recording", "cell hook", "calibration", "other")
+PARTS = ("physics", "rendering", "vision", "recording", "cell hook", "planning", "start-up", "calibration", "other")
 
 
 class PartClock:
@@ -87,6 +92,13 @@ def _targets():
         (hil.cell.camera, "box_pose_in_world", "vision"),
         (hil.cell.CellRun, "_on_sample", "cell hook"),
         (hil.cell.camera.CameraTrigger, "_arm_clear", "cell hook"),
+        *((MotionPlanner, name, "planning") for name in ("plan_box", "plan_return", "plan_rehome")),
+        *((TrackingPlanner, name, "planning") for name in ("plan_tracked", "plan_wait", "lift_off_stack")),
+        (World, "__init__", "start-up"),
+        (hil.runner, "CameraRig", "start-up"),
+        (hil.runner, "open_recorder", "start-up"),
+        (hil.cell.CellRun, "_make_planner", "start-up"),
+        (TrackingCellRun, "_make_planner", "start-up"),
         (hil.runner, "scenario_calibration", "calibration"),
         *((Recorder, name, "recording") for name in recorder_methods),
     ]
