@@ -11,6 +11,7 @@ from hil.cli import main
 from hil.config import load_scenario
 from hil.kinematics import load_geometry
 from hil.paths import robot_urdf
+from toolbox import SMOKE_SWEEP
 
 
 @pytest.fixture(scope="session")
@@ -50,3 +51,15 @@ def hil(tmp_path, capsys):
         return CliResult(code, captured.out, captured.err, json_path)
 
     return run
+
+
+@pytest.fixture(scope="session")
+def local_sweep(tmp_path_factory):
+    """`hil SMOKE_SWEEP` on the local engine, with its histogram: (exit code, report, PNG path)."""
+    tmp = tmp_path_factory.mktemp("local_sweep")
+    json_path, png = tmp / "sweep.json", tmp / "hist.png"
+    try:
+        code = main([*SMOKE_SWEEP, "--png", str(png), "--json", str(json_path)])
+    except SystemExit as exc:
+        code = exc.code
+    return code, json.loads(json_path.read_text()), png

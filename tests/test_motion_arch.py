@@ -149,22 +149,28 @@ def _shapely_violations(q, geometry, planner, blocks, carrying, yaw0, tool_z0):
     tool = forward(geometry, q[:, 1:])
     drop = planner.obstacles.box_height_m if carrying else 0.0
     bottom = q[:, 0] - tool_z0 - drop
+    # A gap only decides the verdict at the two ends (rest, support) and where the part is low over a block,
+    # so the (64-segment) cup discs and the distances are built for those samples alone.
+    ends = np.isin(np.arange(len(q)), (0, len(q) - 1))
+    near = ends | (bottom < max(block.top_z_m for block in blocks) + MARGIN_M - 1e-9)
+    parts = np.full(len(q), None, dtype=object)
     if carrying:
-        parts = [shapely.Polygon(rectangles(xy, BOX_HALF_M, yaw0 + t - tool[0, 2])) for xy, t in
-                 zip(tool[:, :2], tool[:, 2])]
+        parts[near] = shapely.polygons(rectangles(tool[near, :2], BOX_HALF_M, yaw0 + tool[near, 2] - tool[0, 2]))
         reach = float(np.hypot(*BOX_HALF_M))
     else:
-        parts = [shapely.Point(*xy).buffer(planner.obstacles.cup_radius_m, 64) for xy in tool[:, :2]]
+        parts[near] = shapely.buffer(shapely.points(tool[near, :2]), planner.obstacles.cup_radius_m, quad_segs=64)
         reach = planner.obstacles.cup_radius_m
     drift = np.minimum(*(np.hypot(*(tool[:, :2] - tool[i, :2]).T) + np.abs(tool[:, 2] - tool[i, 2]) * reach
                          for i in (0, -1)))
     broken = set()
     for block in blocks:
         poly = shapely.Polygon(block.corners_m)
-        gaps = np.array([poly.distance(p) for p in parts])
+        low = bottom < block.top_z_m + MARGIN_M - 1e-9
+        asked = ends | low
+        gaps = np.full(len(q), np.inf)
+        gaps[asked] = shapely.distance(poly, parts[asked])
         rest = min(gaps[0], gaps[-1])
         support = any(gaps[i] < 1e-9 and bottom[i] >= block.top_z_m - 1e-9 for i in (0, -1))
-        low = bottom < block.top_z_m + MARGIN_M - 1e-9
         if support:
             bad = low & (drift > TOL_M + 1e-6) & (gaps < MARGIN_M - 1e-6)
         else:

@@ -17,6 +17,7 @@ from hil.plc.client import PlcClient, PlcCommError, parse_plc_url
 from hil.plc.emulator import EmulatorThread
 from hil.plc.pty import PtyPair
 from hil.plc.registers import FIELDS, MAILBOX_VERSION, STATUS_FIRST, Operand, d_address
+from toolbox import sigint_at_default
 
 MBPOLL = shutil.which("mbpoll")
 needs_mbpoll = pytest.mark.skipif(MBPOLL is None, reason="mbpoll (Debian package) is not installed")
@@ -120,7 +121,7 @@ def test_a_plc_emulator_on_a_serial_port_serves_mbpoll_over_rtu():
 def _emulator_process(*args: str):
     """`hil plc-emulator ARGS` in a subprocess; yields its banner line, then stops it with Ctrl-C (exit 0)."""
     process = subprocess.Popen([sys.executable, "-u", "-m", "hil", "plc-emulator", "--duration-s", "30", *args],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=sigint_at_default)
     try:
         banner = ""
         for _ in range(50):

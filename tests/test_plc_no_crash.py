@@ -13,6 +13,7 @@ from hil.plc.emulator import EmulatorThread
 from hil.plc.pulses import PulseScale
 from hil.plc.registers import CommandResult, Fault
 from hil.recording import summarize_recording
+from toolbox import sigint_at_default
 
 
 @pytest.fixture
@@ -118,7 +119,7 @@ def test_ctrl_c_mid_run_stops_the_axes_and_leaves_a_complete_recording(tmp_path)
     with EmulatorProcess("tcp") as plc:
         run = subprocess.Popen([sys.executable, "-m", "hil", "run", "smoke", "--backend", "plc", "--plc", plc.url,
                                 "--save", str(rrd)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                               env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                               env={**os.environ, "PYTHONUNBUFFERED": "1"}, preexec_fn=sigint_at_default)
         try:
             with PlcClient(plc.url) as client:
                 deadline = time.monotonic() + 90

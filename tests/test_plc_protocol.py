@@ -34,6 +34,7 @@ from hil.plc.registers import (
     d_address,
     int32_to_words,
 )
+from toolbox import sigint_at_default
 
 MBPOLL = shutil.which("mbpoll")
 needs_mbpoll = pytest.mark.skipif(MBPOLL is None, reason="mbpoll (Debian package) is not installed")
@@ -181,6 +182,7 @@ def test_a_stalled_client_is_disconnected_after_the_idle_timeout_and_a_polling_o
 def test_out_of_file_descriptors_the_server_logs_a_few_lines_and_serves_again_afterwards():
     def low_fd_limit():
         resource.setrlimit(resource.RLIMIT_NOFILE, (24, resource.getrlimit(resource.RLIMIT_NOFILE)[1]))
+        sigint_at_default()
 
     process = subprocess.Popen([sys.executable, "-u", "-m", "hil", "plc-emulator", "--port", "0",
                                 "--idle-timeout-s", "1", "--duration-s", "60"],

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from hil import runner
 from hil.plc.client import PlcClient
 from hil.plc.emulator import EmulatorProcess, EmulatorThread
 from hil.plc.link import request_retries
@@ -26,6 +27,23 @@ WATCHDOG_MS = 500
 STALL_S = 1.5
 # Heartbeat gaps the PLC may see under stress: half the watchdog, so a PC twice as slow again still holds.
 GAP_LIMIT_MS = WATCHDOG_MS / 2
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_dry_run_per_scenario():
+    """`hil run --backend plc` first runs the scenario in simulation; that run does not depend on the PLC's address,
+    so it is made once per scenario here (under the first test's burners and stalls) and not again for each PLC."""
+    made, dry_run = {}, runner.dry_run
+
+    def once(scenario):
+        key = scenario.model_dump_json(exclude={"backend": {"plc_url"}})
+        if key not in made:
+            made[key] = dry_run(scenario)
+        return made[key]
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(runner, "dry_run", once)
+        yield
 
 
 def _clean(data):

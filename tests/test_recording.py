@@ -28,6 +28,7 @@ from hil.recording import (
     sigterm_raises,
     summarize_recording,
 )
+from toolbox import sigint_at_default
 
 DT_S = 1.0 / 240.0
 BOX_SIZE_M = (0.05, 0.06, 0.01)
@@ -330,14 +331,12 @@ def test_an_exception_in_the_run_leaves_a_complete_file_ending_with_the_abort(tm
 
 
 _INTERRUPTED_RUN = """
-import signal, sys
+import sys
 from pathlib import Path
 import numpy as np
 from hil.config import load_scenario
 from hil.recording import Recorder
 
-# Ctrl-C raises KeyboardInterrupt as in a terminal, even if the test runner ignores SIGINT.
-signal.signal(signal.SIGINT, signal.default_int_handler)
 with Recorder(Path(sys.argv[1]), load_scenario("smoke"), seed=0, flush_every_s=0.5) as recorder:
     recorder.phase(0.0, "approach", box=1)
     for k in range(2_000_000):
@@ -362,7 +361,7 @@ def test_a_signal_mid_run_leaves_a_complete_readable_file(tmp_path, sig, last_ev
     path = tmp_path / "interrupted.rrd"
     process = subprocess.Popen(
         [sys.executable, str(script), str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        cwd=tmp_path,
+        cwd=tmp_path, preexec_fn=sigint_at_default,
     )
     try:
         assert process.stdout.readline().strip() == "recording"
@@ -380,7 +379,15 @@ def test_a_signal_mid_run_leaves_a_complete_readable_file(tmp_path, sig, last_ev
     assert summary["events"][-1]["text"] == last_event
 
 
-def test_a_second_signal_while_the_file_is_closed_waits_for_the_close():
+@pytest.fixture
+def ctrl_c_raises():
+    """SIGINT raises KeyboardInterrupt during the test, as under a terminal, whatever the runner inherited."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, signal.SIG_DFL if previous is None else previous)
+
+
+def test_a_second_signal_while_the_file_is_closed_waits_for_the_close(ctrl_c_raises):
     reached_end = False
     with pytest.raises(KeyboardInterrupt), _signals_deferred():
         signal.raise_signal(signal.SIGINT)

@@ -12,7 +12,7 @@ import pytest
 from hil.paths import bundled_scenario
 from hil.recording import joint_series_path, summarize_recording
 from hil.sim.stack import SETTLE_MIN_S
-from toolbox import rrd_verify
+from toolbox import rrd_verify, sigint_at_default
 
 VISION_MEAN_MM, VISION_MAX_MM = 0.25, 1.0
 PAPER_CYCLE_S = 2.8
@@ -168,7 +168,7 @@ def test_interrupted_run_leaves_a_complete_recording(tmp_path):
     rrd = tmp_path / "interrupted.rrd"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen([sys.executable, "-m", "hil", "run", "default", "--save", str(rrd)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env, preexec_fn=sigint_at_default)
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and (not rrd.exists() or rrd.stat().st_size < 200_000):

@@ -10,8 +10,8 @@ import pytest
 from hil.cli import main
 from hil.config import load_scenario
 from hil.runner import execute_run
+from toolbox import SMOKE_SWEEP
 
-SWEEP = ("sweep", "smoke", "--runs", "4", "--workers", "2", "--seed", "11")
 # Everything but these is fixed by the seed (runs_per_node names the hosts or Ray nodes).
 RUN_DEPENDENT = ("engine", "runs_per_node", "wall_time_s")
 
@@ -27,14 +27,6 @@ def _sweep(tmp_path, *args: str) -> tuple[int, dict]:
 
 def _fixed_part(data: dict) -> dict:
     return {k: v for k, v in data.items() if k not in RUN_DEPENDENT}
-
-
-@pytest.fixture(scope="module")
-def local_sweep(tmp_path_factory):
-    """The 4-run smoke sweep on the local engine, with its histogram."""
-    tmp = tmp_path_factory.mktemp("local")
-    code, data = _sweep(tmp, *SWEEP, "--png", str(tmp / "hist.png"))
-    return code, data, tmp / "hist.png"
 
 
 def test_local_sweep_has_the_documented_shape(local_sweep):
@@ -59,7 +51,7 @@ def test_local_sweep_writes_a_png_histogram(local_sweep):
 def test_ray_sweep_matches_the_local_sweep(local_sweep, tmp_path):
     if importlib.util.find_spec("ray") is None:  # not importorskip: importing Ray first would fix its settings
         pytest.skip("the ray extra is not installed: pip install -e '.[ray]'")
-    code, data = _sweep(tmp_path, *SWEEP, "--engine", "ray")
+    code, data = _sweep(tmp_path, *SMOKE_SWEEP, "--engine", "ray")
     assert code == local_sweep[0]
     assert data["engine"] == "ray"
     assert _fixed_part(data) == _fixed_part(local_sweep[1])

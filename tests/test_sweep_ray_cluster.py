@@ -28,12 +28,13 @@ from pathlib import Path
 
 import pytest
 
+from toolbox import SMOKE_SWEEP
+
 pytestmark = pytest.mark.timeout(300)
 
 BIN = Path(sys.executable).parent
 LOOPBACK = "127.0.0.1"
-RUNS = 4
-SWEEP = ("sweep", "smoke", "--runs", str(RUNS), "--workers", "2", "--seed", "11")
+RUNS = int(SMOKE_SWEEP[SMOKE_SWEEP.index("--runs") + 1])
 # Everything but these is fixed by the seed.
 RUN_DEPENDENT = ("engine", "runs_per_node", "wall_time_s")
 OBJECT_STORE_BYTES = 100 * 1024 * 1024
@@ -172,7 +173,7 @@ def ray_cluster():
 
 
 def _sweep(env: dict[str, str], json_path: Path, *args: str) -> tuple[int, dict]:
-    result = subprocess.run([str(BIN / "hil"), *SWEEP, *args, "--json", str(json_path)], env=env,
+    result = subprocess.run([str(BIN / "hil"), *SMOKE_SWEEP, *args, "--json", str(json_path)], env=env,
                             capture_output=True, text=True, timeout=240)
     assert json_path.exists(), f"hil sweep {' '.join(args)} wrote no JSON (exit {result.returncode}):\n{result.stderr}"
     return result.returncode, json.loads(json_path.read_text())
@@ -182,8 +183,8 @@ def _fixed_part(data: dict) -> dict:
     return {k: v for k, v in data.items() if k not in RUN_DEPENDENT}
 
 
-def test_sweep_on_the_cluster_uses_both_nodes_and_matches_the_local_pool(ray_cluster, tmp_path):
-    local_code, local = _sweep(ray_cluster.env, tmp_path / "local.json")
+def test_sweep_on_the_cluster_uses_both_nodes_and_matches_the_local_pool(ray_cluster, local_sweep, tmp_path):
+    local_code, local, _ = local_sweep
     ray_code, on_ray = _sweep(ray_cluster.env, tmp_path / "ray.json", "--engine", "ray",
                               "--ray-address", ray_cluster.address)
     assert ray_code == local_code == 0
@@ -196,7 +197,7 @@ def test_sweep_on_the_cluster_uses_both_nodes_and_matches_the_local_pool(ray_clu
 
 def test_a_driver_with_a_wrong_cluster_token_is_exit_2(ray_cluster, tmp_path):
     env = {**ray_cluster.env, "RAY_AUTH_TOKEN": secrets.token_hex(32)}
-    result = subprocess.run([str(BIN / "hil"), *SWEEP, "--engine", "ray", "--ray-address", ray_cluster.address],
+    result = subprocess.run([str(BIN / "hil"), *SMOKE_SWEEP, "--engine", "ray", "--ray-address", ray_cluster.address],
                             env=env, capture_output=True, text=True, timeout=120)
     assert result.returncode == 2, result.stderr
     assert "--ray-address" in result.stderr and "Traceback" not in result.stderr
