@@ -113,8 +113,8 @@ class MovingRegion:
 
 @dataclass(frozen=True)
 class Backdrop:
-    """Bodies that never move, drawn once: their visual shapes (body, link, shape, colour) and the
-    drawing (RGB, depth buffer, segmentation mask). A frame then draws only the other bodies and
+    """Bodies that never move (`bodies`, their ids), drawn once: their visual shapes (body, link, shape,
+    colour) and the drawing (RGB, depth buffer, segmentation mask). A frame then draws only the other bodies and
     keeps the nearer surface per pixel -- TinyRenderer's cost grows with every pixel a face covers,
     and the still belt and pallet cover much of the view."""
 
@@ -122,7 +122,7 @@ class Backdrop:
     rgb: np.ndarray
     depth: np.ndarray
     seg: np.ndarray
-    bodies: frozenset[int] = frozenset()
+    bodies: frozenset[int]
 
 
 def _visible_shapes(client: Client, body_ids) -> tuple[tuple[int, int, int, tuple[float, ...]], ...]:
