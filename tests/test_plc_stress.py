@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from hil import runner
+from hil.config import load_scenario
 from hil.plc.client import PlcClient
 from hil.plc.emulator import EmulatorProcess, EmulatorThread
 from hil.plc.link import request_retries
@@ -31,8 +32,8 @@ GAP_LIMIT_MS = WATCHDOG_MS / 2
 
 @pytest.fixture(scope="module", autouse=True)
 def one_dry_run_per_scenario():
-    """`hil run --backend plc` first runs the scenario in simulation; that run does not depend on the PLC's address,
-    so it is made once per scenario here (under the first test's burners and stalls) and not again for each PLC."""
+    """`hil run --backend plc` first runs the scenario in simulation; that run does not depend on the PLC's address
+    or on the machine's load, so it is made once here, before the burners and stalls, and not again for each PLC."""
     made, dry_run = {}, runner.dry_run
 
     def once(scenario):
@@ -41,6 +42,7 @@ def one_dry_run_per_scenario():
             made[key] = dry_run(scenario)
         return made[key]
 
+    once(load_scenario("smoke").with_updates({"backend.kind": "plc"}))
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(runner, "dry_run", once)
         yield
