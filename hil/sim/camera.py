@@ -193,18 +193,12 @@ def _link_frame(cid: int, body: int, link: int) -> tuple:
 def _merged(windows: list[Window], image: Window) -> list[Window]:
     """The windows (of `image`) with every overlapping pair replaced by the rectangle around both (of even
     width), until none overlap."""
-    merged = list(windows)
-    joined = True
-    while joined:
-        joined = False
-        for i in range(len(merged)):
-            for j in range(i + 1, len(merged)):
-                if merged[i].overlaps(merged[j]):
-                    merged[i] = merged[i].around(merged.pop(j)).even_width(image)
-                    joined = True
-                    break
-            if joined:
-                break
+    merged: list[Window] = []
+    for window in windows:
+        while (hit := next((w for w in merged if w.overlaps(window)), None)) is not None:
+            merged.remove(hit)
+            window = window.around(hit).even_width(image)
+        merged.append(window)
     return merged
 
 
