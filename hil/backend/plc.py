@@ -178,6 +178,8 @@ class PlcBackend:
         reused, dropped, fresh = _split_ahead(ahead, phase, then)
         counted, self._counted_ahead = self._counted_ahead, None
         start_at_count = _unless_armed_ahead(counted, reused, phase, start_at_count)
+        if _armed_for_next(counted, reused, next_start_at_count):
+            self._counted_ahead, next_start_at_count = counted, None
         lead_s = self._lead_after_s.get(reused[-1][1] if reused else self._last_ticket, 0.0)
         new, leads_after = _chain_tables(fresh, (phase, *then), self.segment_ms, lead_s)
         tickets, counted_ticket = self.link.call(ops.queue_phases, [t for _, t in reused], [t for _, t in dropped],
@@ -412,6 +414,15 @@ def _unless_armed_ahead(counted: tuple[int, int] | None, reused: list[tuple[Phas
     if start_at_count != counted[1]:
         raise PlcError(f"{phase.name} was armed ahead for belt count {counted[1]}, not {start_at_count}")
     return None
+
+
+def _armed_for_next(counted: tuple[int, int] | None, reused: list[tuple[PhaseProfile, int]],
+                    next_start_at_count: int | None) -> bool:
+    """True when the phase to start on `next_start_at_count` was armed for that count with an earlier phase
+    (`counted`) and is still given ahead behind this one: it is not armed again. A busy PC may execute this phase
+    only after the PLC has run it and the counted one (both armed): arming that one again would find nothing."""
+    return (counted is not None and next_start_at_count == counted[1]
+            and any(ticket == counted[0] for _, ticket in reused[1:]))
 
 
 def _started_late(report: LinkReport | None, ticket: int, counted: int | None, tolerance_counts: int) -> str | None:
