@@ -176,10 +176,8 @@ class PlcBackend:
         ahead before and named again keep their place; the others are dropped."""
         ahead, self._ahead = self._ahead, []
         reused, dropped, fresh = _split_ahead(ahead, phase, then)
-        counted, self._counted_ahead = self._counted_ahead, None
-        start_at_count = _unless_armed_ahead(counted, reused, phase, start_at_count)
-        if _armed_for_next(counted, reused, next_start_at_count):
-            self._counted_ahead, next_start_at_count = counted, None
+        start_at_count, next_start_at_count, self._counted_ahead = _counts_to_arm(
+            self._counted_ahead, reused, phase, start_at_count, next_start_at_count)
         lead_s = self._lead_after_s.get(reused[-1][1] if reused else self._last_ticket, 0.0)
         new, leads_after = _chain_tables(fresh, (phase, *then), self.segment_ms, lead_s)
         tickets, counted_ticket = self.link.call(ops.queue_phases, [t for _, t in reused], [t for _, t in dropped],
@@ -414,6 +412,16 @@ def _unless_armed_ahead(counted: tuple[int, int] | None, reused: list[tuple[Phas
     if start_at_count != counted[1]:
         raise PlcError(f"{phase.name} was armed ahead for belt count {counted[1]}, not {start_at_count}")
     return None
+
+
+def _counts_to_arm(counted: tuple[int, int] | None, reused: list[tuple[PhaseProfile, int]], phase: PhaseProfile,
+                   start_at_count: int | None, next_start_at_count: int | None):
+    """The belt counts `phase` and the phase after its chain are still to be armed for (None: armed already with an
+    earlier phase; `counted`: that ticket and count), and the (ticket, count) that stays armed ahead."""
+    start_at_count = _unless_armed_ahead(counted, reused, phase, start_at_count)
+    if _armed_for_next(counted, reused, next_start_at_count):
+        return start_at_count, None, counted
+    return start_at_count, next_start_at_count, None
 
 
 def _armed_for_next(counted: tuple[int, int] | None, reused: list[tuple[PhaseProfile, int]],
