@@ -176,6 +176,42 @@ def test_the_twin_switches_the_valve_where_the_plc_starts_a_dwell_and_an_older_r
     assert still_open
 
 
+# How well a chained phase's start is known when a busy PC's poll saw it begin: half a 10 ms segment and the
+# reading's own ± (`hil.plc.driver._start_seen`).
+START_UNCERTAINTY_S = 0.012
+
+
+def test_a_reading_inside_the_uncertainty_of_a_dated_grasp_start_does_not_close_the_valve_it_opened(
+        default_scenario):
+    """The twin opens its valve where the grasp is dated to start, the middle of what the readings allow. A reading
+    taken after that but before the PLC really started the grasp still shows the valve closed; taken as the valve's
+    state, it closed the twin's valve on the box just sealed, which the cup let go of 50 ms later and left at the
+    pick as the arm lifted without it (once in 45 RTU runs under CPU burners, stack out of tolerance and no fault,
+    the PLC's switch following its valve). Such a reading is now below what the start is known to."""
+    scenario = default_scenario.with_updates({"boxes.count": 1})
+    approach, descend, grasp = plan_scenario(scenario).boxes[0].phases[:3]
+    twin = World(scenario, np.random.default_rng(0), feeder=False)
+    try:
+        scale = PulseScale.from_motors(scenario.motors)
+        follower = TwinFollower(twin, scale, link_t0_s=0.0, start_q=approach.start.q)
+        follower.ran([(approach, 1), (descend, 2), (grasp, 3)])
+        grasp_s = approach.duration_s + descend.duration_s
+        counters = scale.counts(descend.end.q)
+        progress = {1: PhaseProgress(0.0, True), 2: PhaseProgress(approach.duration_s, True),
+                    3: PhaseProgress(grasp_s, False, start_uncertainty_s=START_UNCERTAINTY_S)}
+        valve: list[bool] = []
+        twin.add_step_hook(lambda: valve.append(twin.suction.valve_on))
+        # The PLC really started the grasp 10 ms after the dated start: this reading, 5 ms after it (± 1 ms), saw
+        # the valve still closed; the next one came 150 ms later, past the cup's release time and the dwell.
+        follower.note([LinkReport(_status_at(counters, grasp_s + 0.005), progress),
+                       LinkReport(_status_at(counters, grasp_s + 0.15, IoBit.VALVE), progress)])
+        follower.follow()
+    finally:
+        twin.close()
+    opened = valve.index(True)
+    assert all(valve[opened:]), f"closed {valve[opened:].count(False)} step(s) after it opened"
+
+
 # A blend's table cut at its end runs a segment (10 ms) longer on the PLC than its plan: the next phase is dated
 # to start up to that much after the blend's planned end.
 CUT_GAP_S = 0.008

@@ -21,7 +21,7 @@ the same through a PLC backend on the embedded emulator, whose encoder input the
 how far the count the cell reads (`PlcCellIO.belt_count`) trails the twin's own.
 
     python tools/bench_plc.py [--requests 300] [--boxes 1] [--no-runs]
-    python tools/bench_plc.py --stress 20 [--stress-rtu 10] [--stall-s 1.5]
+    python tools/bench_plc.py --stress 20 [--stress-rtu 10] [--stall-s 1.5] [--keep-failed DIR]
 `--start-at-count` measures how exactly a motion meets the belt: the emulator's encoder input counts
 an emulated belt at 150 and 300 mm/s, and a phase is started N times at a belt count 0.2 s ahead,
 once with START_AT_COUNT (the PLC starts it on the scan its counter reaches the target) and once
@@ -38,6 +38,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -329,14 +330,14 @@ def start_at_count_errors(starts: int, burners: int | None) -> int:
 # ---------------------------------------------------------------- stress
 
 
-def _stress_run(scenario: Scenario, transport: str) -> tuple[dict, float]:
+def _stress_run(scenario: Scenario, transport: str, record: Path | None) -> tuple[dict, float]:
     """One smoke run on an emulator process over `transport`; its report and the PLC's longest heartbeat gap (s)."""
     with EmulatorProcess(transport.lower()) as plc:
-        report = execute_run(scenario.with_updates({"backend.plc_url": plc.url}), record=None)
+        report = execute_run(scenario.with_updates({"backend.plc_url": plc.url}), record=record)
     return report.to_json(), plc.seen.get("max_heartbeat_gap_s", float("nan"))
 
 
-def stress(runs: dict[str, int], stall_s: float, burners: int | None) -> int:
+def stress(runs: dict[str, int], stall_s: float, burners: int | None, keep_dir: Path | None = None) -> int:
     """Smoke runs under CPU burners and cell stalls per transport; 0 when every run was clean."""
     scenario = load_scenario("smoke").with_updates({"backend.kind": "plc"})
     watchdog_ms = scenario.backend.heartbeat_timeout_ms
@@ -348,10 +349,13 @@ def stress(runs: dict[str, int], stall_s: float, burners: int | None) -> int:
             clean, gaps_ms, sent_gaps_ms, ratios, walls = 0, [], [], [], []
             for index in range(count):
                 started = time.perf_counter()
+                record = keep_dir / f"stress_{transport.lower()}_{index + 1}.rrd" if keep_dir else None
                 with stalled_cell(stall_s):
-                    data, gap_s = _stress_run(scenario, transport)
+                    data, gap_s = _stress_run(scenario, transport, record)
                 walls.append(time.perf_counter() - started)
                 ok = data["faults"] == [] and data["stack_valid"] and data["boxes_placed"] == data["boxes_requested"]
+                if ok and record:
+                    record.unlink()
                 clean += ok
                 gaps_ms.append(gap_s * 1000.0)
                 sent_gaps_ms.append(data["plc_link"]["max_heartbeat_gap_ms"] if data["plc_link"] else float("nan"))
@@ -381,6 +385,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="instead: N smoke runs per transport under CPU burners and cell stalls")
     parser.add_argument("--stress-rtu", type=int, default=None, metavar="M", help="RTU runs with --stress (default N)")
     parser.add_argument("--stall-s", type=float, default=1.5, help="stall per image and per box plan (default 1.5)")
+    parser.add_argument("--keep-failed", type=Path, default=None, metavar="DIR",
+                        help="with --stress: record every run, keep a failed run's .rrd in DIR")
     parser.add_argument("--burners", type=int, default=None,
                         help="CPU burners with --stress (default: one per core), --encoder or --start-at-count "
                         "(default: none)")
@@ -396,7 +402,9 @@ def main(argv: list[str] | None = None) -> int:
         return encoder_budget(args.encoder_s, args.burners)
     if args.stress is not None:
         rtu = args.stress if args.stress_rtu is None else args.stress_rtu
-        return stress({"TCP": args.stress, "RTU": rtu}, args.stall_s, args.burners)
+        if args.keep_failed:
+            args.keep_failed.mkdir(parents=True, exist_ok=True)
+        return stress({"TCP": args.stress, "RTU": rtu}, args.stall_s, args.burners, args.keep_failed)
     print_link_table()
     with EmulatorThread.tcp() as emulator:
         measure_link("TCP loopback", emulator.url, emulator, args.requests)

@@ -257,9 +257,9 @@ class PlcBackend:
     def set_vacuum(self, on: bool) -> None:
         """Switch the PLC's vacuum valve output (the twin's valve follows it when it reaches the command's time)."""
         self._take_reports()
-        status, set_at_s = self._call(ops.set_valve, on)
+        status, set_at_s, uncertainty_s = self._call(ops.set_valve, on)
         self._status = status
-        self._twin.valve_set(set_at_s, status.valve, self.link.latest)
+        self._twin.valve_set(set_at_s, status.valve, self.link.latest, uncertainty_s)
 
     def vacuum_switch(self) -> bool:
         """The PLC's vacuum switch input, as last read."""

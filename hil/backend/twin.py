@@ -51,7 +51,7 @@ class TwinFollower:
         self._recent: deque[tuple[PhaseProfile, int]] = deque(maxlen=RECENT_PHASES)
         self._backlog: list[LinkReport] = []  # readings taken and not yet replayed
         self._progress: dict[int, PhaseProgress] = {}  # the phases' progress as the newest reading gives it
-        self._valve_set_s = -np.inf  # link-clock time of the last valve switch the twin took
+        self._valve_set_s = -np.inf  # link-clock time by which the last valve switch the twin took surely happened
         self._valve_phases: dict[int, bool] = {}  # tickets of phases that switch the valve as they start: to take
         self._valve_taken = 0  # the last such ticket taken
         self._vacuum_fed: bool | None = None
@@ -97,10 +97,10 @@ class TwinFollower:
         if self._backlog:  # the newest progress dates every phase an older reading's did, and maybe more
             self._progress = self._backlog[-1].progress
 
-    def valve_set(self, set_at_s: float, valve: bool, latest: LinkReport | None) -> None:
-        """The PLC switched its valve output at link time `set_at_s`: the twin replays what it has, steps up to
-        then and takes it (readings from before the command no longer switch its valve)."""
-        self._valve_set_s = set_at_s
+    def valve_set(self, set_at_s: float, valve: bool, latest: LinkReport | None, uncertainty_s: float = 0.0) -> None:
+        """The PLC switched its valve output at link time `set_at_s` (± `uncertainty_s`): the twin replays what it
+        has, steps up to then and takes it (readings not surely after the command no longer switch its valve)."""
+        self._valve_set_s = set_at_s + uncertainty_s
         self.follow()
         self.step_to(set_at_s - self._link_t0_s, latest)
         self._world.suction.set_valve(valve)
@@ -138,16 +138,18 @@ class TwinFollower:
         switching the valve where a phase that switches it starts on the PLC."""
         if report is None:
             return
-        for at_s, ticket, on in self._valve_switches(until_s):
+        for at_s, uncertainty_s, ticket, on in self._valve_switches(until_s):
             self._step_to(at_s, report)
             self._world.suction.set_valve(on)
-            self._valve_set_s = at_s + self._link_t0_s
+            # A reading dated before the latest the switch can have been may still show the valve as it was: taken,
+            # it would close a valve just opened on a sealed box, which then drops as the grasp's dwell ends.
+            self._valve_set_s = at_s + uncertainty_s + self._link_t0_s
             self._valve_taken = ticket
         self._step_to(until_s, report)
 
-    def _valve_switches(self, until_s: float) -> list[tuple[float, int, bool]]:
-        """The valve switches due by backend time `until_s`, in order: (when, ticket, valve), taken off the list.
-        A phase switches it on its first segment's start, as the newest reading dates it."""
+    def _valve_switches(self, until_s: float) -> list[tuple[float, float, int, bool]]:
+        """The valve switches due by backend time `until_s`, in order: (when, ± how well known, ticket, valve),
+        taken off the list. A phase switches it on its first segment's start, as the newest reading dates it."""
         due = []
         for ticket in sorted(self._valve_phases):
             progress = self._progress.get(ticket)
@@ -159,7 +161,7 @@ class TwinFollower:
             at_s = self._begun_s(progress) + progress.lead_s - self._link_t0_s
             if at_s > until_s:
                 break
-            due.append((at_s, ticket, self._valve_phases.pop(ticket)))
+            due.append((at_s, progress.start_uncertainty_s, ticket, self._valve_phases.pop(ticket)))
         return due
 
     def _step_to(self, until_s: float, report: LinkReport) -> None:

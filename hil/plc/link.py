@@ -269,9 +269,9 @@ def queue_phases(driver: PlcAxisDriver, reused: list[int], dropped: list[int],
     return tickets, counted
 
 
-def set_valve(driver: PlcAxisDriver, on: bool) -> tuple[PlcStatus, float | None]:
-    """Switch the valve; the status and when the command reached the PLC."""
-    return driver.set_valve(on), driver.client.command_at_s
+def set_valve(driver: PlcAxisDriver, on: bool) -> tuple[PlcStatus, float | None, float]:
+    """Switch the valve; the status, and when the command reached the PLC (± how well that is known)."""
+    return driver.set_valve(on), driver.client.command_at_s, driver.client.command_uncertainty_s
 
 
 def stop(driver: PlcAxisDriver) -> None:
