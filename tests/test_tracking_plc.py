@@ -1,6 +1,8 @@
 """Conveyor tracking through the PLC mailbox: the embedded emulator counts the twin's belt encoder, and each
 meeting starts on the PLC's own encoder count."""
 
+import time
+
 from hil.cell.tracking import TrackingCellRun
 from hil.config import load_scenario
 from hil.planning.tracking import TrackingPlanner
@@ -187,3 +189,40 @@ def test_a_trigger_edge_the_sample_hook_missed_is_imaged_at_the_edge_and_met_fro
     result = hil("run", str(late_edge), "--boxes", BOXES, "--backend", "plc", "--no-record", json=True)
     assert result.code == 0, result.data["faults"]
     _picked_moving(result.data)
+
+
+def _stall_once_as_box_1_is_carried(monkeypatch, stall_s: float) -> None:
+    """Freeze the cell for `stall_s` at box 1's first transfer sample on the PLC: the bundled trigger sees box 2 early
+    in that transfer, so its whole passage through the beam (a box length at belt speed, 0.33 s) falls into the
+    stall, and the twin replays it in one batch after the cell looked."""
+    on_sample, stalled = TrackingCellRun._on_sample, []
+
+    def stalled_once(self, sample):
+        phase = self._phase
+        if not stalled and self.backend.real_time and phase.box == 1 and phase.name == "transfer":
+            stalled.append(phase)
+            time.sleep(stall_s)
+        on_sample(self, sample)
+
+    monkeypatch.setattr(TrackingCellRun, "_on_sample", stalled_once)
+
+
+def test_a_box_that_passes_the_trigger_while_the_cell_is_frozen_is_imaged_from_the_edge_count_and_picked(
+        hil, monkeypatch):
+    """The cell counts the trigger beam's edges (`CellIO.beam_breaks`, counted on every physics step of the twin) and
+    does not sample its level: frozen 0.5 s, longer than box 2's passage, it still images box 2 at its edge and
+    meets it (met up to a 0.85 s freeze here). Sampling the level, the cell missed box 2's passage, took box 3 for
+    it and wrote box 3 off as missing."""
+    _stall_once_as_box_1_is_carried(monkeypatch, 0.5)
+    result = hil("run", "tracking", "--boxes", BOXES, "--backend", "plc", "--no-record", json=True)
+    assert result.code == 0, result.data["faults"]
+    _picked_moving(result.data)
+
+
+def test_a_box_frozen_out_of_its_window_is_written_off_under_its_own_number(hil, monkeypatch):
+    """Frozen 1.2 s, the cell sees box 2's edge too late to meet it in the window: box 2 is written off as missed and
+    box 3 is met as box 3 (sampling the level, box 2 went unseen and box 3 was written off in its place)."""
+    _stall_once_as_box_1_is_carried(monkeypatch, 1.2)
+    data = hil("run", "tracking", "--boxes", BOXES, "--backend", "plc", "--no-record", json=True).data
+    assert [(f["kind"], f["box"]) for f in data["faults"]] == [("box_missed", 2)]
+    assert data["boxes_placed"] == 2 and data["stack_valid"]

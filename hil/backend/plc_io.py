@@ -28,6 +28,10 @@ class PlcCellIO:
         """The twin's photo-eye."""
         return self.twin.photo_eye(eye)
 
+    def beam_breaks(self, eye: str = "trigger") -> int:
+        """The twin's count of the beam's rising edges (it replays every physics step of the plant)."""
+        return self.twin.beam_breaks(eye)
+
     def belt_speed_m_s(self) -> float:
         """The twin's belt speed."""
         # Not the PLC count's rate: a PLC no plant feeds (a separately started emulator) would read as a

@@ -142,15 +142,16 @@ class BeltCamera:
         beam = conveyor.photo_eye("trigger")
         # Where a box's centre is when its leading face breaks the beam.
         self._expected_xy_m = (beam.x_m + conveyor.box_size_m[0] / 2.0, conveyor.centre_y_m)
-        self._blocked = False
+        self._breaks_seen = io.beam_breaks("trigger")
         # The next box breaks the beam a box length of belt travel after this one at the soonest: an edge sooner is
-        # the sampled beam chattering on the same box's edge.
+        # the beam chattering on the same box's edge.
         self._box_counts = conveyor.box_size_m[0] * conveyor.encoder_counts_per_m
         self._last_edge_count: int | None = None
 
-    def update(self, blocked: bool, feed: int, q: np.ndarray) -> Imaged | None:
-        """The trigger beam as sampled this control step (`blocked`); on its rising edge, image box `feed`."""
-        rising, self._blocked = blocked and not self._blocked, blocked
+    def update(self, feed: int, q: np.ndarray) -> Imaged | None:
+        """After a rising edge of the trigger beam since the last look (its edge counter), image box `feed`."""
+        breaks = self._io.beam_breaks("trigger")
+        rising, self._breaks_seen = breaks > self._breaks_seen, breaks
         if not rising:
             return None
         count = self._io.belt_count()
@@ -439,12 +440,9 @@ class TrackingCellRun(CellRun):
         return self._box.feed if self._box is not None else self._arrivals.expected_feed
 
     def _watch_trigger(self) -> None:
-        """The trigger photo-eye as the arrival monitor last sampled it; a frame's sighting is queued, its findings
-        reported."""
-        # The arrival monitor has sampled the trigger beam this step (`_update_signals`): no second ray test.
+        """The trigger photo-eye's edges since the last look; a frame's sighting is queued, its findings reported."""
         arrivals = self._arrivals
-        imaged = self._belt_camera.update(arrivals.eye.blocked_since_s is not None, arrivals.expected_feed,
-                                          self.backend.joint_state().q)
+        imaged = self._belt_camera.update(arrivals.expected_feed, self.backend.joint_state().q)
         if imaged is None:
             return
         self._arrivals.imaged()

@@ -1,6 +1,7 @@
 """`SimCellIO`: the cell's sensors and actuators on the simulated plant (or the PLC's twin).
 
-The photo-eye is a ray across the belt, the belt encoder the treadmill's speed and travel count, the
+The photo-eye is a ray across the belt (the trigger's rising edges counted on every physics step, as a
+PLC's counter input counts them), the belt encoder the treadmill's speed and travel count, the
 camera a render through the imaging chain (with conveyor tracking, blurred by the belt's motion during
 the exposure), the valve and switch those of the suction cup; there is no E-stop.
 Sensor faults enter here, as corruptors of what a sensor delivers (`corrupt_camera`).
@@ -23,9 +24,12 @@ class SimCellIO:
     def __init__(self, world: World, cameras: Mapping[str, CameraRig], rng: np.random.Generator):
         self._world, self._cameras, self._rng = world, dict(cameras), rng
         self._beam_blocked = False
+        self._beam_breaks = 0  # the trigger beam's rising edges, counted on every physics step
         self._edge_camera: str | None = None  # the camera to take at the trigger's edge, `latch_trigger_frames`
         self._edge_camera_due = False
         self._latched: tuple[float, int, np.ndarray] | None = None
+        if world.conveyor.geometry.tracking:
+            world.add_step_hook(self._watch_trigger_beam)
 
     @property
     def time_s(self) -> float:
@@ -34,7 +38,15 @@ class SimCellIO:
 
     def photo_eye(self, eye: str = "end_stop") -> bool:
         """True while a body blocks the beam."""
+        if eye == "trigger" and self._world.conveyor.geometry.tracking:
+            return self._beam_blocked  # ray-tested by the edge counter after the last step
         return self._world.conveyor.box_present(eye)
+
+    def beam_breaks(self, eye: str = "trigger") -> int:
+        """The trigger beam's rising edges since the start, counted on every physics step."""
+        if eye != "trigger":
+            raise ValueError(f"only the trigger photo-eye counts its edges, not {eye!r}")
+        return self._beam_breaks
 
     def belt_speed_m_s(self) -> float:
         """The treadmill's measured surface velocity along X."""
@@ -57,20 +69,19 @@ class SimCellIO:
         """From now on take a frame from `camera` as a box breaks the trigger's beam, whenever the cell looks.
         For a twin, which replays the plant in batches behind the PC: a frame taken when the cell next samples
         the beam would show the box further on, out of the view after a long batch. No-op without a trigger."""
-        if self._world.conveyor.geometry.tracking and self._edge_camera is None:
+        if self._world.conveyor.geometry.tracking:
             self._edge_camera = camera
-            self._world.add_step_hook(self._watch_trigger_beam)
 
     def _watch_trigger_beam(self) -> None:
         # The frame is taken a step after the edge, once that step's other hooks (the fault injector's among
         # them) have run: a camera fault that opens as the box reaches the trigger is in the frame.
-        assert self._edge_camera is not None  # the hook is added with it
-        if self._edge_camera_due:
+        if self._edge_camera_due and self._edge_camera is not None:
             self._edge_camera_due = False
             world = self._world
             self._latched = (world.time_s, world.conveyor.belt_count(), self.camera_frame(self._edge_camera))
         blocked = self._world.conveyor.box_present("trigger")
         if blocked and not self._beam_blocked:
+            self._beam_breaks += 1
             self._latched, self._edge_camera_due = None, True  # a new box: the last one's frame is stale
         self._beam_blocked = blocked
 
