@@ -221,7 +221,10 @@ def test_a_box_that_passes_the_trigger_while_the_cell_is_frozen_is_imaged_from_t
 
 def test_a_box_frozen_out_of_its_window_is_written_off_under_its_own_number(hil, monkeypatch):
     """Frozen 1.2 s, the cell sees box 2's edge too late to meet it in the window: box 2 is written off as missed and
-    box 3 is met as box 3 (sampling the level, box 2 went unseen and box 3 was written off in its place)."""
+    box 3 is met as box 3 (sampling the level, box 2 went unseen and box 3 was written off in its place). Box 2 is
+    looked at so late that box 3's edge follows within a box length of belt travel as the cell looks: the filter for
+    a chattering beam judges the counts latched at the edges (judged on the counts as the cell looked, box 3's edge
+    was dropped as chatter in 1 of 4 runs under CPU burners, and box 3 written off as missing)."""
     _stall_once_as_box_1_is_carried(monkeypatch, 1.2)
     data = hil("run", "tracking", "--boxes", BOXES, "--backend", "plc", "--no-record", json=True).data
     assert [(f["kind"], f["box"]) for f in data["faults"]] == [("box_missed", 2)]

@@ -28,8 +28,9 @@ class PlcCellIO:
         """The twin's photo-eye."""
         return self.twin.photo_eye(eye)
 
-    def beam_breaks(self, eye: str = "trigger") -> int:
-        """The twin's count of the beam's rising edges (it replays every physics step of the plant)."""
+    def beam_breaks(self, eye: str = "trigger") -> tuple[int, int]:
+        """The twin's count of the beam's rising edges (it replays every physics step of the plant), with its belt
+        count at the last (the twin's belt is what the PLC's counter counts, from the same start)."""
         return self.twin.beam_breaks(eye)
 
     def belt_speed_m_s(self) -> float:

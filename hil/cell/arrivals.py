@@ -123,6 +123,9 @@ class ArrivalMonitor:
         self.expected_feed += 1
         self._feed_clock_s = self._io.time_s
 
-    def imaged(self) -> None:
-        """The awaited box has been imaged: await the next feed number."""
+    def imaged(self, edge_s: float | None = None) -> None:
+        """The awaited box has been imaged: await the next feed number (with tracking, from `edge_s`, when the box
+        broke the trigger beam: a cell that looked away may never have seen the beam blocked)."""
         self.expected_feed += 1
+        if edge_s is not None:
+            self._feed_clock_s = max(self._feed_clock_s, edge_s)

@@ -24,10 +24,11 @@ class CellIO(Protocol):
     def photo_eye(self, eye: str = "end_stop") -> bool:
         """True while something blocks the named photo-eye's beam (`hil.geometry.ConveyorGeometry.photo_eyes`)."""
 
-    def beam_breaks(self, eye: str = "trigger") -> int:
+    def beam_breaks(self, eye: str = "trigger") -> tuple[int, int]:
         """How many times a box has broken the named photo-eye's beam since the start (a counter on its input,
-        as a PLC counts fast inputs): compared with the last count seen, no edge is missed however long the
-        cell looked away. Only the trigger photo-eye of a tracking conveyor counts its edges."""
+        as a PLC counts fast inputs), and the belt encoder count latched at the last time: compared with the
+        last seen, no edge is missed however long the cell looked away. Only the trigger photo-eye of a tracking
+        conveyor counts its edges."""
 
     def belt_speed_m_s(self) -> float:
         """The belt encoder: belt surface speed along X (m/s; negative while it runs towards the end stop)."""

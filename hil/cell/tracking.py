@@ -142,20 +142,18 @@ class BeltCamera:
         beam = conveyor.photo_eye("trigger")
         # Where a box's centre is when its leading face breaks the beam.
         self._expected_xy_m = (beam.x_m + conveyor.box_size_m[0] / 2.0, conveyor.centre_y_m)
-        self._breaks_seen = io.beam_breaks("trigger")
+        self._breaks_seen = io.beam_breaks("trigger")[0]
         # The next box breaks the beam a box length of belt travel after this one at the soonest: an edge sooner is
-        # the beam chattering on the same box's edge.
+        # the beam chattering on the same box's edge. Judged on the counts latched at the edges: the counts when
+        # the cell looks may be closer, after a look late by a stall.
         self._box_counts = conveyor.box_size_m[0] * conveyor.encoder_counts_per_m
         self._last_edge_count: int | None = None
 
     def update(self, feed: int, q: np.ndarray) -> Imaged | None:
         """After a rising edge of the trigger beam since the last look (its edge counter), image box `feed`."""
-        breaks = self._io.beam_breaks("trigger")
+        breaks, count = self._io.beam_breaks("trigger")
         rising, self._breaks_seen = breaks > self._breaks_seen, breaks
-        if not rising:
-            return None
-        count = self._io.belt_count()
-        if self._last_edge_count is not None and count - self._last_edge_count < self._box_counts:
+        if not rising or (self._last_edge_count is not None and count - self._last_edge_count < self._box_counts):
             return None
         self._last_edge_count = count
         out = Imaged()
@@ -445,7 +443,7 @@ class TrackingCellRun(CellRun):
         imaged = self._belt_camera.update(arrivals.expected_feed, self.backend.joint_state().q)
         if imaged is None:
             return
-        self._arrivals.imaged()
+        self._arrivals.imaged(imaged.frames[0].time_s if imaged.frames else self.io.time_s)
         for frame in imaged.frames or ():
             self.recording.frame(frame)
         for finding in imaged.findings or ():

@@ -24,7 +24,7 @@ class SimCellIO:
     def __init__(self, world: World, cameras: Mapping[str, CameraRig], rng: np.random.Generator):
         self._world, self._cameras, self._rng = world, dict(cameras), rng
         self._beam_blocked = False
-        self._beam_breaks = 0  # the trigger beam's rising edges, counted on every physics step
+        self._beam_breaks = (0, 0)  # the trigger beam's rising edges (every physics step), the belt count at the last
         self._edge_camera: str | None = None  # the camera to take at the trigger's edge, `latch_trigger_frames`
         self._edge_camera_due = False
         self._latched: tuple[float, int, np.ndarray] | None = None
@@ -42,8 +42,9 @@ class SimCellIO:
             return self._beam_blocked  # ray-tested by the edge counter after the last step
         return self._world.conveyor.box_present(eye)
 
-    def beam_breaks(self, eye: str = "trigger") -> int:
-        """The trigger beam's rising edges since the start, counted on every physics step."""
+    def beam_breaks(self, eye: str = "trigger") -> tuple[int, int]:
+        """The trigger beam's rising edges since the start, counted on every physics step, and the belt count latched
+        at the last one."""
         if eye != "trigger":
             raise ValueError(f"only the trigger photo-eye counts its edges, not {eye!r}")
         return self._beam_breaks
@@ -81,7 +82,7 @@ class SimCellIO:
             self._latched = (world.time_s, world.conveyor.belt_count(), self.camera_frame(self._edge_camera))
         blocked = self._world.conveyor.box_present("trigger")
         if blocked and not self._beam_blocked:
-            self._beam_breaks += 1
+            self._beam_breaks = (self._beam_breaks[0] + 1, self._world.conveyor.belt_count())
             self._latched, self._edge_camera_due = None, True  # a new box: the last one's frame is stale
         self._beam_blocked = blocked
 
