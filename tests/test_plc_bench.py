@@ -15,8 +15,11 @@ def test_link_figures_outlast_the_watchdog_because_the_heartbeat_keeps_going(cap
     assert "command to first pulse" in out
 
 
-def test_stress_mode_reports_clean_runs_heartbeat_gap_and_following_ratio(capsys):
-    assert _bench().main(["--stress", "1", "--stress-rtu", "0", "--stall-s", "0.2", "--burners", "1"]) == 0
+def test_stress_mode_reports_clean_runs_heartbeat_gap_and_following_ratio(capsys, tmp_path):
+    kept = tmp_path / "kept"
+    assert _bench().main(["--stress", "1", "--stress-rtu", "0", "--stall-s", "0.2", "--burners", "1",
+                          "--keep-failed", str(kept)]) == 0
     out = capsys.readouterr().out
     assert "TCP: 1/1 clean" in out
     assert "longest heartbeat gap" in out and "of the watchdog" in out and "of its limit" in out
+    assert kept.is_dir() and list(kept.iterdir()) == []  # recorded, and the clean run's recording not kept
