@@ -22,6 +22,8 @@ Entity paths (units and frames in the names; `world` is the robot frame, metres)
     plots/plc/latency_ms/{kind}     Modbus request latency by request kind
     plots/plc/pulses/{axis}/{commanded,reported}
     events                          phases (INFO), faults (WARN), the verdict (last entry)
+    plant/events                    what the physics did, which the cell does not see (ground truth): seals,
+                                    releases, broken grips (with the cup's load), spawns, jams, collisions
     report                          the run report as a Markdown document (static: shown at every time)
 """
 
@@ -54,6 +56,9 @@ from hil.units import m_to_mm, rad_to_deg
 TIMELINE = "sim_time"
 APPLICATION_ID = "scara_hil"
 EVENTS = "events"
+PLANT_EVENTS = "plant/events"
+# Plant events that show something gone wrong: logged as warnings.
+_PLANT_WARNINGS = frozenset({"grip_broken", "vacuum_leak", "collision", "belt_jammed", "box_missing", "box_rejected"})
 REPORT = "report"
 BOXES = "world/boxes"
 VISION_ESTIMATED = "world/vision/estimated"
@@ -424,6 +429,13 @@ class Recorder:
         """A fault, logged as a warning (`fault suction_leak box 4: ...`)."""
         self._event(t_s, _event_text(f"fault {kind}", box, detail), rr.TextLogLevel.WARN)
 
+    def plant_event(self, t_s: float, kind: str, detail: str) -> None:
+        """What the physics did (`sealed: box 3 sealed, gap 0.12 mm`); a grip broken, a leak, a jam or a collision
+        as a warning."""
+        level = rr.TextLogLevel.WARN if kind in _PLANT_WARNINGS else rr.TextLogLevel.INFO
+        self._at(t_s)
+        self._stream.log(PLANT_EVENTS, rr.TextLog(f"{kind}: {detail}", level=level))
+
     def verdict(self, t_s: float, *, passed: bool, summary: str, report: dict[str, Any] | None = None) -> None:
         """The run's verdict, the last event (`verdict PASS: ...`), and the report as a static document."""
         if report is not None:
@@ -698,6 +710,9 @@ class NullRecorder:
     def fault(self, t_s: float, kind: str, detail: str = "", *, box: int | None = None) -> None:
         """Ignored."""
 
+    def plant_event(self, t_s: float, kind: str, detail: str) -> None:
+        """Ignored."""
+
     def verdict(self, t_s: float, *, passed: bool, summary: str, report: dict[str, Any] | None = None) -> None:
         """Ignored."""
 
@@ -787,7 +802,9 @@ def _blueprint() -> rrb.Blueprint:
         scene,
         rrb.Horizontal(
             rrb.Spatial2DView(name="camera (px)", origin=f"/{CAMERA_IMAGE}"),
-            rrb.TextLogView(name="events", origin=f"/{EVENTS}"),
+            # The cell's events and the plant's side by side in time: the grasp, then the seal.
+            rrb.TextLogView(name="events (cell and plant)", origin="/",
+                            contents=[f"+ /{EVENTS}", f"+ /{PLANT_EVENTS}"]),
         ),
         row_shares=[3, 2],
     )
@@ -830,13 +847,14 @@ def summarize_recording(path: Path) -> dict[str, Any]:
     rows: dict[str, int] = {}
     static_rows: dict[str, int] = {}
     events: list[tuple[int, bytes, str, str]] = []
+    plant_events: list[tuple[int, bytes, str, str]] = []
     properties: dict[str, Any] = {}
     for chunk in chunks:
         entity = chunk.entity_path.lstrip("/")
         counts = static_rows if chunk.is_static else rows
         counts[entity] = counts.get(entity, 0) + chunk.num_rows
-        if entity == EVENTS:
-            events.extend(_text_rows(chunk.to_record_batch()))
+        if entity in (EVENTS, PLANT_EVENTS):
+            (events if entity == EVENTS else plant_events).extend(_text_rows(chunk.to_record_batch()))
         elif entity == "__properties/run":
             batch = chunk.to_record_batch()
             values = {
@@ -844,10 +862,12 @@ def summarize_recording(path: Path) -> dict[str, Any]:
             }
             properties.update(values)
     events.sort()
+    plant_events.sort()
     return {
         "entities": dict(sorted(rows.items())),
         "static": dict(sorted(static_rows.items())),
         "events": [{"time_s": t_ns / 1e9, "level": level, "text": text} for t_ns, _, level, text in events],
+        "plant_events": [{"time_s": t_ns / 1e9, "level": level, "text": text} for t_ns, _, level, text in plant_events],
         "properties": properties,
         "complete": complete,
         "blueprint": bool(reader.blueprints()),

@@ -1,5 +1,6 @@
 """The plant in the recording: the robot and every box from the physics (the PLC's twin on a PLC run)
-at the scene rate, whatever the cell does, so that waits, jams and the settle window are in it too.
+at the scene rate, whatever the cell does, so that waits, jams and the settle window are in it too, and
+the world's events (seals, releases, broken grips, jams) as they happen.
 Ground truth, like `hil.evaluator`: placed boxes lose their label, and the vision points are cleared
 once the box in the cup has left the belt."""
 
@@ -24,6 +25,7 @@ class SceneRecording:
         self._world, self._recorder, self._placed = world, recorder, placed
         self._bucket: int | None = None  # scene interval recorded last
         self._lifted_box: int | None = None  # number of the box last seen leaving the belt
+        self._events_seen = 0  # the world's events recorded so far
 
     def start(self) -> None:
         """Record the scene now and after every physics step from now on (nothing without a recording)."""
@@ -34,6 +36,9 @@ class SceneRecording:
 
     def _on_step(self) -> None:
         t_s = self._world.time_s
+        for event in self._world.events_since(self._events_seen):
+            self._recorder.plant_event(event.time_s, event.kind, event.detail)
+            self._events_seen += 1
         if math.floor(t_s / SCENE_DT_S + 1e-9) != self._bucket:  # the bias as the recorder's
             self.record(t_s)
 

@@ -120,3 +120,32 @@ def test_suction_series_hold_one_value_per_change(conveyor_jam):
         assert all(a != b for a, b in zip(values, values[1:])), f"{signal_name}: a value repeated"
         # On, then off again, for each of the three boxes.
         assert values == [0.0, 1.0] * data["boxes_placed"] + [0.0]
+
+
+# ---------------------------------------------------------------- the plant's events
+
+
+def test_the_plant_events_show_each_box_sealed_in_its_grasp_and_let_go_after_its_release(smoke_recording):
+    """The physics' own events (ground truth the cell does not see) are in the recording beside the cell's: each box
+    seals within the grasp's dwell and is let go the cup's release time after the release begins."""
+    from hil.recording import summarize_recording
+
+    code, path = smoke_recording
+    summary = summarize_recording(path)
+    scenario = load_scenario("smoke")
+    cell = {e["text"].split(":")[0]: e["time_s"] for e in summary["events"]}
+    plant = {" ".join(e["text"].split()[:3]): e["time_s"] for e in summary["plant_events"]}
+    assert code == 0
+    for box in (1, 2, 3):
+        grasp_s, release_s = cell[f"grasp box {box}"], cell[f"release box {box}"]
+        assert grasp_s <= plant[f"sealed: box {box}"] <= grasp_s + scenario.motion.grasp_dwell_s
+        assert plant[f"released: box {box}"] - release_s == pytest.approx(scenario.suction.release_time_s, abs=0.01)
+    assert {e["level"] for e in summary["plant_events"]} == {"INFO"}
+
+
+def test_a_jammed_belt_is_a_warning_among_the_plant_events(conveyor_jam):
+    from hil.recording import summarize_recording
+
+    _, _, path = conveyor_jam
+    jams = [e for e in summarize_recording(path)["plant_events"] if e["text"].startswith("belt_jammed:")]
+    assert len(jams) == 1 and jams[0]["level"] == "WARN"
