@@ -186,8 +186,8 @@ def test_a_reading_inside_the_uncertainty_of_a_dated_grasp_start_does_not_close_
     """The twin opens its valve where the grasp is dated to start, the middle of what the readings allow. A reading
     taken after that but before the PLC really started the grasp still shows the valve closed; taken as the valve's
     state, it closed the twin's valve on the box just sealed, which the cup let go of 50 ms later and left at the
-    pick as the arm lifted without it (once in 45 RTU runs under CPU burners, stack out of tolerance and no fault,
-    the PLC's switch following its valve). Such a reading is now below what the start is known to."""
+    pick as the arm lifted without it: no fault against a standalone emulator, whose switch follows its valve.
+    Such a reading is now below what the start is known to."""
     scenario = default_scenario.with_updates({"boxes.count": 1})
     approach, descend, grasp = plan_scenario(scenario).boxes[0].phases[:3]
     twin = World(scenario, np.random.default_rng(0), feeder=False)
