@@ -205,16 +205,8 @@ class Recorder:
     call of a run always; every joint sample (`joint_states`) is plotted.
     """
 
-    def __init__(
-        self,
-        path: Path,
-        scenario: Scenario,
-        *,
-        seed: int,
-        backend: str = "sim",
-        scene_dt_s: float = 1.0 / 30.0,
-        flush_every_s: float = 5.0,
-    ) -> None:
+    def __init__(self, path: Path, scenario: Scenario, *, seed: int, backend: str = "sim",
+                 scene_dt_s: float = 1.0 / 30.0, flush_every_s: float = 5.0) -> None:
         self.path = Path(path)
         self._scene_dt_s = scene_dt_s
         self._flush_every_s = flush_every_s
@@ -430,11 +422,9 @@ class Recorder:
         self._event(t_s, _event_text(f"fault {kind}", box, detail), rr.TextLogLevel.WARN)
 
     def plant_event(self, t_s: float, kind: str, detail: str) -> None:
-        """What the physics did (`sealed: box 3 sealed, gap 0.12 mm`); a grip broken, a leak, a jam or a collision
-        as a warning."""
+        """What the physics did (`sealed: box 3 sealed, gap 0.12 mm`); a broken grip, a leak or a jam as a warning."""
         level = rr.TextLogLevel.WARN if kind in _PLANT_WARNINGS else rr.TextLogLevel.INFO
-        self._at(t_s)
-        self._stream.log(PLANT_EVENTS, rr.TextLog(f"{kind}: {detail}", level=level))
+        self._event(t_s, f"{kind}: {detail}", level, PLANT_EVENTS)
 
     def verdict(self, t_s: float, *, passed: bool, summary: str, report: dict[str, Any] | None = None) -> None:
         """The run's verdict, the last event (`verdict PASS: ...`), and the report as a static document."""
@@ -483,9 +473,9 @@ class Recorder:
         self._last_t_s = max(self._last_t_s, t_s)
         self._stream.set_time(TIMELINE, duration=t_s)
 
-    def _event(self, t_s: float, text: str, level) -> None:
+    def _event(self, t_s: float, text: str, level, path: str = EVENTS) -> None:
         self._at(t_s)
-        self._stream.log(EVENTS, rr.TextLog(text, level=level))
+        self._stream.log(path, rr.TextLog(text, level=level))
 
     def _advance(self, t_s: float) -> None:
         self._last_t_s = max(self._last_t_s, t_s)
