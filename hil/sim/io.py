@@ -76,14 +76,16 @@ class SimCellIO:
     def _watch_trigger_beam(self) -> None:
         # The frame is taken a step after the edge, once that step's other hooks (the fault injector's among
         # them) have run: a camera fault that opens as the box reaches the trigger is in the frame.
-        if self._edge_camera_due and self._edge_camera is not None:
+        if self._edge_camera_due:
+            assert self._edge_camera is not None  # due only with a camera to take
             self._edge_camera_due = False
             world = self._world
             self._latched = (world.time_s, world.conveyor.belt_count(), self.camera_frame(self._edge_camera))
         blocked = self._world.conveyor.box_present("trigger")
         if blocked and not self._beam_blocked:
             self._beam_breaks = (self._beam_breaks[0] + 1, self._world.conveyor.belt_count())
-            self._latched, self._edge_camera_due = None, True  # a new box: the last one's frame is stale
+            # A new box: the last one's frame is stale; without a camera to take at the edge, none is due.
+            self._latched, self._edge_camera_due = None, self._edge_camera is not None
         self._beam_blocked = blocked
 
     def camera_frame(self, camera: str = "overhead") -> np.ndarray:
